@@ -166,11 +166,12 @@ def run_demo(
     status: Any = None,
     stop_flag: Any = None,
     zenoh: bool = True,
-    view: bool = False,
+    view: str | None = None,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
-    too (demo.rrd, demo.png in the run folder); ``view`` shows the recording live."""
+    too (demo.rrd, demo.png in the run folder); ``view`` ("spawn" or a viewer URL) shows the
+    recording live."""
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
     scenario_path = write_scenario(run, data)
@@ -217,6 +218,7 @@ def run_demo(
             )
             rec = [
                 "view" if view else "record",  # view: a live viewer, and the file as well
+                *(["--connect-viewer", view] if view and view != "spawn" else []),
                 *zargs,
                 "--scenario",
                 str(scenario_path),

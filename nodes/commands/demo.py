@@ -14,11 +14,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
         description="Start the simulated CAN bus (or use --bus socketcan:vcan0), the leader and "
-        "one process per motor; wait for every heartbeat, start the reference, run for the "
+        "one process per motor, and a zenoh router, the bridge (synchronization state over "
+        "zenoh) and the rerun recorder; wait for every heartbeat, start the reference, run for the "
         "scenario's duration (or --duration, or until Ctrl-C), stop everything cleanly and "
         "leave in the run folder: the candump log of the whole bus, each node's statistics and "
         "samples, and a summary (J and convergence against the lockstep simulator, reference "
-        "latency per follower, loop lateness, frames lost or rejected, bus load). Exits "
+        "latency per follower, loop lateness, frames lost or rejected, bus load), demo.rrd and "
+        "its screenshot demo.png. Exits "
         "non-zero if a node died or missed the start.",
     )  # fmt: skip
     p.add_argument(
@@ -39,13 +41,34 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
     p.add_argument("--motors", type=int, help="scale the rig to N followers")
     p.add_argument("--out", type=Path, help="run folder (default: runs/<timestamp>)")
-    p.add_argument("--view", action="store_true", help="show the run live in a rerun viewer")
+    p.add_argument(
+        "--view",
+        nargs="?",
+        const="spawn",
+        metavar="URL",
+        help="show the run live in rerun: a viewer started on 127.0.0.1 (needs a display), or "
+        "the running viewer at URL, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
     p.add_argument(
         "--no-zenoh",
         action="store_true",
         help="no bridge and no recorder (no demo.rrd): only the CAN rig",
     )
     p.set_defaults(func=_run)
+
+
+def _check_view(args: argparse.Namespace) -> None:
+    """UsageError for a --view that cannot work, before anything starts."""
+    from canflock.nodes.commands.common import UsageError
+    from canflock.nodes.recorder import RecorderSetupError, check_display, check_viewer_url
+
+    if args.no_zenoh:
+        raise UsageError("--view needs the bridge and the recorder: drop --no-zenoh")
+    try:
+        check_display() if args.view == "spawn" else check_viewer_url(args.view)
+    except RecorderSetupError as exc:
+        why = str(exc).replace("--connect-viewer URL", "--view URL")
+        raise UsageError(f"--view: {why}") from None
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -67,6 +90,8 @@ def _run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--duration: must be > 0 (got {args.duration})")
             data.setdefault("scenario", {})["duration_s"] = float(args.duration)
         rig = scenario_file.rig_from_dict(data, label)
+        if args.view is not None:
+            _check_view(args)
         if args.bus is not None:
             from canflock.sim_bus.url import parse_url
 

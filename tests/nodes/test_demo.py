@@ -294,3 +294,25 @@ def test_a_wrong_scenario_starts_nothing(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "network.reference_hz" in done.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("view", "why"),
+    [
+        (["--view", "http://127.0.0.1:1/x"], "expected rerun+http://HOST:PORT/proxy"),
+        (["--view", "rerun+http://127.0.0.1:1/proxy"], "no rerun viewer is listening"),
+        (["--view", "rerun+http://127.0.0.1:1/proxy", "--no-zenoh"], "drop --no-zenoh"),
+    ],
+)
+def test_a_view_that_cannot_work_starts_nothing(tmp_path: Path, view: list[str], why: str) -> None:
+    done = subprocess.run(
+        [*CLI, "demo", "--out", str(tmp_path / "run"), *view],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2, done.stderr
+    assert why in done.stderr
+    assert "--view" in done.stderr
+    assert not (tmp_path / "run").exists()
