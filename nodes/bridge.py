@@ -91,6 +91,18 @@ class SyncState:
             Kind.LEADER: np.array([th[0], self.omega[0]]),
         }
 
+    def samples(self, now: float) -> list[tuple[str, Kind, np.ndarray]]:
+        """(key, kind, array) of every payload of one output tick at ``now``: ``compute(now)``
+        under ``zpayload.KEYS``, then each follower's [theta_i, omega_i, u_i, age of its state]
+        under ``zpayload.motor_key(i)`` (age NaN until its first state). Bus stats are not
+        part of the sync state (``BusStats``)."""
+        out = [(zpayload.KEYS[kind], kind, array) for kind, array in self.compute(now).items()]
+        for i in range(1, self.rig.scenario.n + 1):
+            age = now - self.stamp[i] if self.seen[i] else math.nan
+            motor = np.array([self.theta[i], self.omega[i], self.u[i - 1], age])
+            out.append((zpayload.motor_key(i), Kind.MOTOR, motor))
+        return out
+
 
 class BusStats:
     """Load, frame rates and reference age over a sliding window."""
@@ -205,18 +217,8 @@ class BridgeNode:
         reads frames past its deadline)."""
         self.drain()
         now = max(now, self.last_frame_s)
-        out = self.state.compute(now)
-        for kind, array in out.items():
-            self._put(zpayload.KEYS[kind], kind, now, array)
-        st = self.state
-        for i in range(1, self.rig.scenario.n + 1):
-            age = now - st.stamp[i] if st.seen[i] else math.nan
-            self._put(
-                zpayload.motor_key(i),
-                Kind.MOTOR,
-                now,
-                np.array([st.theta[i], st.omega[i], st.u[i - 1], age]),
-            )
+        for key, kind, array in self.state.samples(now):
+            self._put(key, kind, now, array)
         if self.ticks % 10 == 0:
             self._put(
                 zpayload.KEYS[Kind.BUS],

@@ -6,7 +6,11 @@ scores every run in the four sync-error readings, and writes into an output fold
 
 - ``figures/``: the paper's Figs. 4-12 for every set and reading, plus figures the paper lacks;
 - ``results.json``: every run with its inputs, metrics and robustness check;
-- ``report.md``: the paper's claims beside the measured values, and the findings.
+- ``report.md``: the paper's claims beside the measured values, and the findings;
+- ``recording.rrd``: the headline run (Experiment 2, set A, b1, APF+SMC) as the rig's rerun
+  recording (``canflock.nodes.reproduce_recording``), and ``figures/recording.png``, its
+  screenshot by ``canflock snapshot`` (skipped, and said so in the report, without a viewer
+  that can render).
 """
 
 from __future__ import annotations
@@ -160,6 +164,7 @@ class Reproduction:
     runs: list[Run]
     out: Path
     files: list[Path] = field(default_factory=list)
+    recording: Recording | None = None
 
     def find(
         self, experiment: str, set_name: str, reading: str, label: str, b_form: str | None = None
@@ -185,6 +190,45 @@ class Reproduction:
         return self.find("exp2", "A", reading, label)
 
 
+#: the run recorded as the rig's rerun view: (experiment, set, reading, controller)
+HEADLINE = ("exp2", "A", "b1", "apf_smc")
+RECORDING = "recording.rrd"
+RECORDING_PNG = "figures/recording.png"
+RECORDING_HZ = 100.0  # the bridge's default output rate
+
+
+@dataclass(frozen=True)
+class Recording:
+    """The headline run's .rrd, its screenshot, or why there is none."""
+
+    rrd: Path
+    png: Path | None
+    problem: str | None = None
+
+
+def record_headline(rep: Reproduction) -> Recording:
+    """Write the HEADLINE run to rep.out / RECORDING and its screenshot to RECORDING_PNG.
+
+    A snapshot that fails (no viewer binary, no Vulkan driver) is no failure of the
+    reproduction: the Recording says why, and the .rrd is there all the same.
+    """
+    from canflock.nodes.commands import snapshot as snap
+    from canflock.nodes.reproduce_recording import record_trajectory
+
+    run = rep.find(*HEADLINE)
+    assert run.traj is not None
+    name = "reproduce-" + "-".join(HEADLINE)
+    rrd = record_trajectory(run.traj, name, rep.out / RECORDING, RECORDING_HZ)
+    png = rep.out / RECORDING_PNG
+    png.parent.mkdir(parents=True, exist_ok=True)
+    png.unlink(missing_ok=True)  # no stale picture of an earlier run beside a failed one
+    try:
+        snap.snapshot(rrd, png)
+    except (snap.SnapshotError, OSError) as exc:
+        return Recording(rrd, None, " ".join(str(exc).split()) or type(exc).__name__)
+    return Recording(rrd, png)
+
+
 def run_all(runs: list[Run], progress: Progress | None = None) -> None:
     """Simulate and score every run (in one batch per shape)."""
     for run, traj in zip(runs, simulate_batch([r.scenario for r in runs]), strict=True):
@@ -195,8 +239,11 @@ def run_all(runs: list[Run], progress: Progress | None = None) -> None:
             progress("simulating", 1)
 
 
-def reproduce(out: Path, progress: Progress | None = None, figures: bool = True) -> Reproduction:
-    """Run everything and write figures, results.json and report.md into ``out``."""
+def reproduce(
+    out: Path, progress: Progress | None = None, figures: bool = True, recording: bool = True
+) -> Reproduction:
+    """Run everything and write figures, the headline run's recording (``recording``),
+    results.json and report.md into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     runs = plan()
     rep = Reproduction(runs, out)
@@ -205,6 +252,13 @@ def reproduce(out: Path, progress: Progress | None = None, figures: bool = True)
         from canflock.nodes import reproduce_figures
 
         rep.files += reproduce_figures.draw_all(rep, progress)
+    if recording:
+        if progress:
+            progress("recording", 0)
+        rep.recording = record_headline(rep)
+        rep.files += [p for p in (rep.recording.rrd, rep.recording.png) if p is not None]
+        if progress:
+            progress("recording", 1)
     results = {
         "paper_claims": PAPER,
         "runs": [r.record() for r in runs],
@@ -738,7 +792,32 @@ def report(rep: Reproduction) -> str:
     for rel, caption in FEATURED:
         if (rep.out / rel).exists():
             parts += [f"**{caption}** (`{rel}`)", "", f"![{caption}]({rel})", ""]
+    if rep.recording is not None:
+        parts += recording_section(rep.recording)
     return "\n".join(parts) + "\n"
+
+
+def recording_section(rec: Recording) -> list[str]:
+    """The report's section on the headline run in the rig's rerun view (lines)."""
+    caption = "Experiment 2, set A, b1, APF+SMC in the rig's rerun view"
+    if rec.png is not None:
+        shown = [f"![{caption}]({RECORDING_PNG})"]
+    else:
+        shown = [
+            f"No screenshot (`canflock snapshot` failed: {rec.problem}); open the recording "
+            f"with `rerun {RECORDING}`."
+        ]
+    return [
+        "## The same run in the rig's rerun view",
+        "",
+        f"`{RECORDING}` is the headline run (Experiment 2, set A, b1, APF+SMC) replayed through "
+        f"the bridge's sync state into the recorder at {RECORDING_HZ:g} Hz; the live demo's "
+        "`demo.rrd` has the same entities and layout (and fills the bus load and reference age "
+        "views, empty here: a lockstep run has no bus).",
+        "",
+        *shown,
+        "",
+    ]
 
 
 FEATURED = (

@@ -24,6 +24,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="output folder (default: runs/reproduce)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the figures (tables only)")
+    p.add_argument(
+        "--no-recording",
+        action="store_true",
+        help="skip recording.rrd (the headline run as the rig's rerun recording) and its "
+        "screenshot figures/recording.png",
+    )
     p.set_defaults(func=run)
 
 
@@ -39,13 +45,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     n_runs = len(plan())
     n_figs = 0 if args.no_figures else 3 * (2 * 4 + 4 * 5) + 5
+    n_rec = 0 if args.no_recording else 1
     start = time.perf_counter()
-    with progress_bar(n_runs + n_figs, "compiling") as advance:
-        rep = reproduce(out, advance, figures=not args.no_figures)  # type: ignore[arg-type]
+    with progress_bar(n_runs + n_figs + n_rec, "compiling") as advance:
+        rep = reproduce(
+            out,
+            advance,  # type: ignore[arg-type]
+            figures=not args.no_figures,
+            recording=not args.no_recording,
+        )
     took = time.perf_counter() - start
     print(f"canflock reproduce: {len(rep.runs)} runs, {len(rep.files)} files in {took:.1f} s")
     print(f"  report:  {out / 'report.md'}")
     print(f"  results: {out / 'results.json'}")
     if not args.no_figures:
         print(f"  figures: {out / 'figures'}")
+    if rep.recording is not None:
+        shot = "" if rep.recording.png else f" (no screenshot: {rep.recording.problem})"
+        print(f"  rerun:   {rep.recording.rrd}{shot}")
     return 0

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from canflock.control.topology import star
 from canflock.nodes import scenario_file as sf
@@ -79,6 +80,11 @@ def test_bridge_on_the_bus_matches_the_state_frames(rig4: Rig4) -> None:
     assert 0.4 < stats[0] < 1.0 and stats[4] == pytest.approx(1000, rel=0.1)
 
 
+def _alive(session: zenoh.Session, key: str) -> bool:
+    replies = session.liveliness().get(key, timeout=1.0)
+    return any(r.ok is not None for r in replies)
+
+
 def test_bridge_and_recorder_survive_the_router_going_away_and_coming_back(
     tmp_path: Path,
 ) -> None:
@@ -118,7 +124,11 @@ def test_bridge_and_recorder_survive_the_router_going_away_and_coming_back(
     )
     try:
         deadline = time.monotonic() + 60
-        while len(got) < 5:
+        while not _alive(session, "canflock/t/nodes/recorder"):  # its subscriber is up
+            assert time.monotonic() < deadline and recorder.proc.poll() is None
+            time.sleep(0.05)
+        seen = len(got)
+        while len(got) < seen + 5:  # the recorder gets these too: it logs before the cut
             assert time.monotonic() < deadline and bridge.poll() is None
             time.sleep(0.05)
         procs[0].send_signal(signal.SIGKILL)

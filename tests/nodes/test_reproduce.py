@@ -85,3 +85,5 @@ def test_report_states_findings_with_numbers(out: Path) -> None:
     assert horizon["3"] < horizon["10"] < horizon["20"]  # J grows with the horizon
     for rel in ("figures/exp2/A-b1/fig10_tracking_errors.png", "figures/extra/b_of_t.png"):
         assert f"]({rel})" in report and (out / rel).exists()
+    assert "The same run in the rig's rerun view" in report
+    assert (out / "recording.rrd").stat().st_size > 0
