@@ -272,8 +272,10 @@ class MotorNode(NodeBase):
             elif v.command == Command.STOP:
                 self.done = True
         else:  # a neighbour's state (flocking / coupling)
-            _kind, node = ids.classify(fid)
-            if node is not None and node != self.index:
+            kind, node = ids.classify(fid)
+            # anything else got in before the acceptance filter was set (SocketCAN queues
+            # frames from the moment the socket is bound) or through a bus without filters
+            if kind in (ids.FrameKind.STATE, ids.FrameKind.STATE_FD) and node in self.neighbours:
                 self._theta[node], self._omega[node] = v.angle_rad, v.speed_rad_s
 
     # --- results -------------------------------------------------------------------------------

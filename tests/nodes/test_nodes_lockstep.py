@@ -149,3 +149,29 @@ def test_a_motor_leader_tracks_f_and_the_followers_track_it() -> None:
             assert np.max(np.abs(ref - s["theta"][tail])) < 0.01
     finally:
         r.close()
+
+
+@pytest.mark.parametrize(
+    "coupling",
+    ["topology.follower_coupling=0.0", "topology.follower_coupling=0.5"],
+    ids=["star", "flocking"],
+)
+def test_frames_the_acceptance_filter_would_stop_change_nothing(coupling: str) -> None:
+    """On SocketCAN a socket queues frames from the moment it is bound, before its filter is
+    set: a motor must ignore heartbeats, emergencies and non-neighbour states it gets."""
+    overrides = ["scenario.duration_s=1.0", coupling]
+    runs = []
+    for filtered in (True, False):
+        r = Rig4(sf.load_rig("set-a", overrides))
+        try:
+            if not filtered:
+                for m in r.motors:
+                    m.bus.set_filters(None)  # every frame of the segment reaches every motor
+            r.start()
+            r.run(0.5)
+            runs.append([m.samples.as_dict()["theta"] for m in r.motors])
+            assert all(m.received > 0 for m in r.motors)
+        finally:
+            r.close()
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
