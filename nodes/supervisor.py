@@ -22,6 +22,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -103,7 +104,8 @@ class Supervisor(NodeBase):
                 )
 
 
-def _bus_clock(bus: can.BusABC) -> float:
+def bus_clock(bus: can.BusABC) -> float:
+    """A simulated segment's shared clock, else the wall clock (epoch s, as SocketCAN)."""
     now = getattr(bus, "now", None)
     return float(now()) if callable(now) else time.time()
 
@@ -202,7 +204,7 @@ def run_demo(
                 "bus", "serve", url.split(":", 1)[1], "--scenario", str(scenario_path),
                 "--log", str(run / "bus.log"), "--stats-out", str(run / "bus.json"), "--quiet",
             ], logs)  # fmt: skip
-        sup_bus = _join(
+        sup_bus = join_bus(
             url, rig, services.procs.get("broker", (None, None))[0], filtered=own_broker
         )
         sup = Supervisor(sup_bus, rig)
@@ -259,10 +261,10 @@ def run_demo(
             return _finish(result, sup, children, services, writer, rig, run, 0.0)
         sup.command(Command.START)
         t_start = time.monotonic()
-        (run / "started").write_text(f"{_bus_clock(sup_bus):.6f}\n")
+        (run / "started").write_text(f"{bus_clock(sup_bus):.6f}\n")
         while time.monotonic() - t_start < duration and not (stop_flag and stop_flag()):
             _listen(sup, writer, children)
-            sup.heartbeat(_bus_clock(sup_bus), NmtState.OPERATIONAL, 0)
+            sup.heartbeat(bus_clock(sup_bus), NmtState.OPERATIONAL, 0)
             if all(c.exit_code is not None for c in children):
                 break
             if status:
@@ -281,20 +283,26 @@ def run_demo(
 
 def _zenoh_ready(services: Services, rig: str, name: str | None = None) -> bool:
     """True when the bridge and the recorder (or just ``name``) hold their tokens."""
-    if services.zenoh is None:
+    return zenoh_alive(services.zenoh, rig, (name,) if name else ("bridge", "recorder"))
+
+
+def zenoh_alive(session: Any, rig: str, names: Sequence[str]) -> bool:
+    """True when every node of ``names`` holds its presence token (no session: True)."""
+    if session is None:
         return True
     from canflock.nodes.zsession import rig_key
 
-    names = (name,) if name else ("bridge", "recorder")
     try:
-        replies = services.zenoh.liveliness().get(rig_key(rig, "nodes", "*"), timeout=1.0)
+        replies = session.liveliness().get(rig_key(rig, "nodes", "*"), timeout=1.0)
         alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
     except Exception:
         return False
     return all(n in alive for n in names)
 
 
-def _join(url: str, rig: Rig, broker: subprocess.Popen[bytes] | None, filtered: bool) -> can.BusABC:
+def join_bus(
+    url: str, rig: Rig, broker: subprocess.Popen[bytes] | None, filtered: bool
+) -> can.BusABC:
     from canflock.nodes.runtime import open_node_bus
 
     deadline = time.monotonic() + 20.0
@@ -320,7 +328,7 @@ def _join(url: str, rig: Rig, broker: subprocess.Popen[bytes] | None, filtered: 
 
 
 def _listen(sup: Supervisor, writer: can.Listener | None, children: list[Child]) -> None:
-    now = _bus_clock(sup.bus)
+    now = bus_clock(sup.bus)
     sup.listen(now)
     by_id = {c.node_id: c for c in children}
     for node, (t, _nmt, st) in sup.seen.items():
