@@ -23,6 +23,7 @@ finished (its console output is shown).
 
 from __future__ import annotations
 
+import codecs
 import hashlib
 import os
 import re
@@ -33,6 +34,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -313,6 +315,22 @@ def vng_argv(
     return argv
 
 
+def _forward(src: IO[bytes], sinks: Sequence[IO[str]]) -> threading.Thread:
+    """Copy ``src`` to every sink as it comes (a thread; ends at EOF)."""
+
+    def copy() -> None:
+        decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+        while chunk := os.read(src.fileno(), 65536):
+            text = decoder.decode(chunk).replace("\r\n", "\n")
+            for sink in sinks:
+                sink.write(text)
+                sink.flush()
+
+    thread = threading.Thread(target=copy, daemon=True)
+    thread.start()
+    return thread
+
+
 def run_in_vm(
     command: Sequence[str],
     cfg: VmConfig,
@@ -359,16 +377,25 @@ def run_in_vm(
         console = Path(tmp) / "console"
         start = time.monotonic()
         with console.open("w") as err:
+            # through pipes, never our own descriptors: qemu reopens its stdout and truncates
+            # a file behind it (a CI log would lose everything before the VM)
             proc = subprocess.Popen(
                 argv,
                 stdin=subprocess.DEVNULL,
-                stdout=stdout,
-                stderr=stderr if cfg.verbose else err,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
                 env=env,
                 start_new_session=True,
             )
+            assert proc.stdout is not None and proc.stderr is not None
+            copies = [
+                _forward(proc.stdout, [stdout]),
+                _forward(proc.stderr, [err, stderr] if cfg.verbose else [err]),
+            ]
             try:
                 proc.wait(timeout=cfg.timeout_s)
+                for c in copies:
+                    c.join(timeout=10.0)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()

@@ -102,7 +102,7 @@ while [ $# -gt 0 ]; do [ "$1" = --exec ] && script=${2#sh }; shift; done
 status=$(sed -n 's/^echo \\$rc > //p' "$script")
 echo "$@" > /dev/null
 case "$FAKE_MODE" in
-  ok) echo "guest says hi"; echo 7 > "$status"; exit 7 ;;
+  ok) echo "guest says hi" > /proc/self/fd/1; echo 7 > "$status"; exit 7 ;;  # as qemu: reopen
   crash) echo "Kernel panic - not syncing" >&2; exit 1 ;;
   hang) sleep 30 ;;
 esac
@@ -132,6 +132,8 @@ def test_run_in_vm_returns_the_command_code_or_says_what_failed(
     )  # fmt: skip
     out, err = tmp_path / "stdout", tmp_path / "stderr"
     with out.open("w") as o, err.open("w") as e:
+        o.write("before the VM\n")
+        o.flush()
         got = vm.run_in_vm(
             ["true"], cfg, stdout=o, stderr=e, which=lambda n: str(fake) if n == "vng" else n
         )
@@ -139,7 +141,7 @@ def test_run_in_vm_returns_the_command_code_or_says_what_failed(
     assert said in err.read_text()
     assert (tmp_path / "out").is_dir()  # rwdirs are created for the guest
     if mode == "ok":
-        assert out.read_text() == "guest says hi\n"
+        assert out.read_text() == "before the VM\nguest says hi\n"  # nothing truncated
 
 
 def test_the_command_line_checks_and_explains(tmp_path: Path) -> None:
