@@ -18,6 +18,12 @@ reference comes as ``ref_tab`` (R, 3, K+1) on the control grid, shared through `
 A scenario whose state leaves +-``limit`` (or turns non-finite) is stopped: its remaining
 samples are NaN and ``diverged[b]`` holds the first control index past the limit (-1 if none).
 
+The network kernel ``run_network`` runs ONE scenario the way the motor processes do on a bus:
+follower i computes its u at its own tick k from what it knows then (``canflock.control.netsim``
+builds those views from a bus schedule): the reference angle and speed it extrapolated, and for
+each neighbour j the tick of j's latest state frame it received, whose values it reads from the
+trajectory recorded so far, on the wire's grid (quantized as the frame carries them).
+
 Equations (see ``canflock.control.plants`` for the model and ``canflock.control.controllers``
 for the laws and their parameter layouts).
 """
@@ -342,6 +348,132 @@ def run_batch(
                         u_out[bi, i, kk] = np.nan
                 break
         diverged[bi] = stop
+
+
+# --- the network kernel (one scenario, every follower on its own view of the bus) ---------------
+
+MODE_WAITING = 0  # no reference received yet: u = 0
+MODE_TRACKING = 1  # the control law on the (extrapolated) reference
+MODE_SAFE_STOP = 2  # the reference is older than the extrapolation limit: u = -g omega / b
+WIRE_STEP, WIRE_LO, WIRE_HI, WIRE_RAW_MIN, WIRE_RAW_MAX = range(5)  # a wire grid, see wire_value
+
+
+@njit(cache=True, inline="always")
+def wire_value(v: float, q: np.ndarray) -> float:
+    """v as a frame carries it: clamped to [lo, hi], rounded (half to even) to raw = v / step,
+    raw clamped to [raw_min, raw_max], then raw * step (the codec's encode and decode).
+    step 0: exact values (clamped only)."""
+    if v < q[WIRE_LO]:
+        v = q[WIRE_LO]
+    elif v > q[WIRE_HI]:
+        v = q[WIRE_HI]
+    if q[WIRE_STEP] == 0.0:
+        return v
+    raw = np.rint(v / q[WIRE_STEP])
+    if raw < q[WIRE_RAW_MIN]:
+        raw = q[WIRE_RAW_MIN]
+    elif raw > q[WIRE_RAW_MAX]:
+        raw = q[WIRE_RAW_MAX]
+    return raw * q[WIRE_STEP]
+
+
+@njit(cache=True)
+def run_network(
+    code: int,
+    p: np.ndarray,
+    adj: np.ndarray,
+    plant: int,
+    elec: np.ndarray,
+    x0: np.ndarray,
+    a_tab: np.ndarray,
+    b_tab: np.ndarray,
+    w_tab: np.ndarray,
+    dt: float,
+    substeps: int,
+    limit: float,
+    mode: np.ndarray,
+    theta0: np.ndarray,
+    omega0: np.ndarray,
+    nbr_tick: np.ndarray,
+    q_angle: np.ndarray,
+    q_speed: np.ndarray,
+    stop_gain: float,
+    b_nom: np.ndarray,
+    theta_out: np.ndarray,
+    omega_out: np.ndarray,
+    cur_out: np.ndarray,
+    u_out: np.ndarray,
+) -> int:
+    """One scenario of n followers over K periods, each follower on its own view.
+
+    code, p, adj, plant, elec (n, 2), x0 (n, 3) and the tables (n, S) as one scenario of
+    ``run_batch``. Views per follower i (0-based) and tick k: mode (n, K+1) (MODE_*); theta0,
+    omega0 (n, K+1): the reference it uses (read in MODE_TRACKING only); nbr_tick (n, n, K+1):
+    the tick m <= k of follower j's latest state i has received (-1: none yet, i then uses j's
+    initial state, as a motor does before its first frame); q_angle, q_speed: the wire grids
+    of those state frames (WIRE_*). Safe stop: u = -stop_gain omega / b_nom[i]; a non-finite u
+    is replaced by 0. Outputs at the ticks: theta_out, omega_out, cur_out, u_out (n, K+1),
+    the state at the start of each period and the u held over it. Returns the first tick past
+    ``limit`` (samples NaN from there) or -1.
+    """
+    n = x0.shape[0]
+    K = u_out.shape[1] - 1
+    h = dt / substeps
+    theta = np.zeros(n + 1)
+    omega = np.zeros(n + 1)
+    z = np.zeros((n, N_MEMORY))
+    u = np.empty(n)
+    x1 = x0[:, 0].copy()
+    x2 = x0[:, 1].copy()
+    cur = x0[:, 2].copy()
+    reduced = plant == PLANT_REDUCED
+    for k in range(K + 1):
+        for i in range(n):
+            theta_out[i, k] = x1[i]
+            omega_out[i, k] = x2[i]
+            cur_out[i, k] = cur[i]
+        for i in range(n):
+            md = mode[i, k]
+            if md == MODE_TRACKING:
+                theta[0] = theta0[i, k]
+                omega[0] = omega0[i, k]
+                for j in range(n):
+                    if j != i and adj[i + 1, j + 1] != 0.0:
+                        m = nbr_tick[i, j, k]
+                        if m < 0:
+                            theta[j + 1] = x0[j, 0]
+                            omega[j + 1] = x0[j, 1]
+                        else:
+                            theta[j + 1] = wire_value(theta_out[j, m], q_angle)
+                            omega[j + 1] = wire_value(omega_out[j, m], q_speed)
+                theta[i + 1] = x1[i]
+                omega[i + 1] = x2[i]
+                ui = law_one(code, p, adj, i + 1, theta, omega, z, dt)
+            elif md == MODE_SAFE_STOP:
+                ui = -stop_gain * x2[i] / b_nom[i]
+            else:
+                ui = 0.0
+            if not np.isfinite(ui):
+                ui = 0.0
+            u[i] = ui
+            u_out[i, k] = ui
+        if k == K:
+            break
+        for i in range(n):
+            x1[i], x2[i], cur[i] = plant_advance(
+                reduced, x1[i], x2[i], cur[i], u[i], h, substeps,
+                a_tab[i], b_tab[i], w_tab[i], 2 * k * substeps, elec[i, 0], elec[i, 1],
+            )  # fmt: skip
+        for i in range(n):
+            if not (abs(x1[i]) < limit and abs(x2[i]) < limit and abs(cur[i]) < limit):
+                for kk in range(k + 1, K + 1):
+                    for ii in range(n):
+                        theta_out[ii, kk] = np.nan
+                        omega_out[ii, kk] = np.nan
+                        cur_out[ii, kk] = np.nan
+                        u_out[ii, kk] = np.nan
+                return k + 1
+    return -1
 
 
 @njit(cache=True)
