@@ -1,0 +1,1 @@
+"""Sweeps shipped with canflock (``canflock experiment list``; TOML data files)."""
