@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 COMMANDS = (
     "demo", "reproduce", "simulate", "scenario", "leader", "motor", "bridge", "record", "view",
-    "snapshot", "zenoh-router", "bus", "vcan", "vcan-vm", "supervise", "experiment",
+    "snapshot", "zenoh-router", "bus", "vcan", "vcan-vm", "supervise", "experiment", "gateway",
 )  # fmt: skip
 
 

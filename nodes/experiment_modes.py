@@ -95,7 +95,9 @@ def _demo(req: RunRequest, bus_url: str | None) -> PointResult:
 
     if req.run_dir.exists():  # left by an interrupted attempt
         shutil.rmtree(req.run_dir)
-    res = run_demo(req.rig, req.data, req.run_dir, bus_url, None, zenoh=req.rrd is not None)
+    # zenoh for a recording, and for the gateways of a gateway hop
+    zenoh = req.rrd is not None or req.rig.network.gateway_hop
+    res = run_demo(req.rig, req.data, req.run_dir, bus_url, None, zenoh=zenoh)
     s = res.summary
     if res.exit_code != 0 or not s or not s.get("metrics"):
         why = [f"{k}: {v}" for k, v in res.dead.items()]

@@ -440,6 +440,11 @@ def simulate_virtual(rig: Rig) -> VirtualRun:
             f"the virtual mode needs an ideal leader (leader.kind = {rig.leader.kind!r}): a "
             "motor leader's frames depend on its own plant; use the realtime mode"
         )
+    if rig.network.gateway_hop:
+        raise ValueError(
+            "network.gateway_hop runs real gateway processes over zenoh, which the virtual "
+            "mode does not model: use the realtime mode"
+        )
     traffic, sched, consistent = rig_schedule(rig)
     views = network_views(rig, traffic, sched)
     run = simulate_network(rig.scenario, views.views, rig.network.stop_gain)

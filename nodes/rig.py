@@ -47,7 +47,10 @@ class Network:
     rt_priority: run leader and motors under SCHED_FIFO at this priority (1..99; 0: normal
     scheduling; needs root or CAP_SYS_NICE, ignored where not allowed); stagger: motor i ticks
     at phase i/(n+1) of the control period (the leader at 0), so the processes of one machine
-    do not all wake at once.
+    do not all wake at once; gateway_hop: the followers sit on a second simulated segment that
+    two ``canflock gateway`` processes join to the leader's over zenoh (``canflock demo`` and
+    the realtime experiments; needs zenoh and the simulated bus), so the gateway hop is part of
+    every reference's path.
     """
 
     reference_hz: float | None = None
@@ -62,6 +65,7 @@ class Network:
     drive_hold_periods: int = 2
     rt_priority: int = 0
     stagger: bool = True
+    gateway_hop: bool = False
 
     __pydantic_config__: ClassVar = STRICT_DATA
 

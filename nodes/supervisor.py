@@ -181,6 +181,12 @@ def run_demo(
     own_broker = bus_url is None
     tag = f"demo-{os.getpid()}-{int(time.time() * 1000) % 100000}"
     url = bus_url or f"simbus:{tag}"
+    hop = rig.network.gateway_hop
+    if hop and not (zenoh and own_broker):
+        raise ValueError(
+            "network.gateway_hop needs zenoh and the simulated bus (no --no-zenoh, --bus)"
+        )
+    follower_url = f"simbus:{tag}-b" if hop else url  # the followers' segment
     children: list[Child] = []
     services = Services()
     logs = run / "logs"
@@ -204,6 +210,18 @@ def run_demo(
                 "bus", "serve", url.split(":", 1)[1], "--scenario", str(scenario_path),
                 "--log", str(run / "bus.log"), "--stats-out", str(run / "bus.json"), "--quiet",
             ], logs)  # fmt: skip
+        if hop:  # the followers' segment, joined to the leader's by two gateways
+            seg_b = follower_url.split(":", 1)[1]
+            services.start("broker-b", [
+                "bus", "serve", seg_b, "--scenario", str(scenario_path),
+                "--log", str(run / "bus-b.log"), "--stats-out", str(run / "bus-b.json"), "--quiet",
+            ], logs)  # fmt: skip
+            for name, seg_url in (("gateway-a", url), ("gateway-b", follower_url)):
+                services.start(name, [
+                    "gateway", "--segment", name.rsplit("-", 1)[1], "--bus", seg_url,
+                    "--scenario", str(scenario_path), "--rig", tag, "--connect", endpoint,
+                    "--out", str(run / "nodes"),
+                ], logs)  # fmt: skip
         sup_bus = join_bus(
             url, rig, services.procs.get("broker", (None, None))[0], filtered=own_broker
         )
@@ -230,8 +248,9 @@ def run_demo(
             services.start("recorder", rec, logs)
         common = [str(scenario_path), "--bus", url, "--out", str(run / "nodes"), *presence]
         spec = [("leader", ids.LEADER_NODE, ["leader", *common])]
+        on_b = [str(scenario_path), "--bus", follower_url, "--out", str(run / "nodes"), *presence]
         spec += [
-            (f"motor-{i}", i, ["motor", "--id", str(i), *common])
+            (f"motor-{i}", i, ["motor", "--id", str(i), *on_b])
             for i in range(1, rig.scenario.n + 1)
         ]
         for name, node_id, argv in spec:
@@ -245,7 +264,7 @@ def run_demo(
         deadline = time.monotonic() + rig.network.start_timeout_s
         while time.monotonic() < deadline and not (stop_flag and stop_flag()):
             _listen(sup, writer, children)
-            ready = all(c.heartbeat_seen for c in children) and _zenoh_ready(services, tag)
+            ready = all(c.heartbeat_seen for c in children) and _zenoh_ready(services, tag, hop=hop)
             if ready or any(c.exit_code is not None for c in children):
                 break
             if status:
@@ -253,10 +272,8 @@ def run_demo(
                 status(f"starting: {up}/{len(children)} nodes up")
             time.sleep(0.05)
         result.missed_start = [c.name for c in children if not c.heartbeat_seen]
-        if zenoh and not _zenoh_ready(services, tag):
-            result.missed_start += [
-                n for n in ("bridge", "recorder") if not _zenoh_ready(services, tag, n)
-            ]
+        if zenoh and not _zenoh_ready(services, tag, hop=hop):
+            result.missed_start += [n for n in _services(hop) if not _zenoh_ready(services, tag, n)]
         if result.missed_start:
             return _finish(result, sup, children, services, writer, rig, run, 0.0)
         sup.command(Command.START)
@@ -281,9 +298,14 @@ def run_demo(
         services.close()
 
 
-def _zenoh_ready(services: Services, rig: str, name: str | None = None) -> bool:
-    """True when the bridge and the recorder (or just ``name``) hold their tokens."""
-    return zenoh_alive(services.zenoh, rig, (name,) if name else ("bridge", "recorder"))
+def _services(hop: bool) -> tuple[str, ...]:
+    return ("bridge", "recorder", "gateway-a", "gateway-b") if hop else ("bridge", "recorder")
+
+
+def _zenoh_ready(services: Services, rig: str, name: str | None = None, hop: bool = False) -> bool:
+    """True when the bridge, the recorder and the gateways (or just ``name``) hold their
+    tokens."""
+    return zenoh_alive(services.zenoh, rig, (name,) if name else _services(hop))
 
 
 def zenoh_alive(session: Any, rig: str, names: Sequence[str]) -> bool:
@@ -383,7 +405,16 @@ def _finish(
         sup.bus.shutdown()
     if writer is not None:
         writer.stop()
-    for name in ("recorder", "bridge", "broker", "zenoh-router"):  # the recorder flushes first
+    # the recorder flushes first; the gateways before the brokers they are joined to
+    for name in (
+        "recorder",
+        "bridge",
+        "gateway-a",
+        "gateway-b",
+        "broker",
+        "broker-b",
+        "zenoh-router",
+    ):
         code = services.stop(name, timeout=20.0)
         if code not in (None, 0) and name not in result.dead:
             result.dead[name] = f"exited with code {code}"

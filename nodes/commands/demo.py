@@ -90,6 +90,11 @@ def _run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--duration: must be > 0 (got {args.duration})")
             data.setdefault("scenario", {})["duration_s"] = float(args.duration)
         rig = scenario_file.rig_from_dict(data, label)
+        if rig.network.gateway_hop and (args.no_zenoh or args.bus is not None):
+            raise UsageError(
+                "network.gateway_hop: the followers' segment is joined over zenoh by gateways "
+                "on the simulated bus: drop --no-zenoh and --bus"
+            )
         if args.view is not None:
             _check_view(args)
         if args.bus is not None:

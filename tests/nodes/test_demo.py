@@ -316,3 +316,38 @@ def test_a_view_that_cannot_work_starts_nothing(tmp_path: Path, view: list[str],
     assert why in done.stderr
     assert "--view" in done.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Path) -> None:
+    """network.gateway_hop: the followers on a second simulated segment joined to the leader's
+    by two gateways over zenoh; every reference they use crossed the hop."""
+    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--set", "network.gateway_hop=true")
+    code, text = finish(proc)
+    assert code == 0, text
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert not s["dead"] and not s["missed_start"]
+    on_b = [
+        line.split()[2].split("#")[0] for line in (tmp_path / "bus-b.log").read_text().splitlines()
+    ]
+    assert f"{ids.REFERENCE_ID:03X}" in on_b  # the leader's frames reached segment b
+    on_a = {
+        line.split()[2].split("#")[0] for line in (tmp_path / "bus.log").read_text().splitlines()
+    }
+    assert {f"{ids.state_id(i):03X}" for i in range(1, 5)} <= on_a  # and the states came back
+    for seg in ("a", "b"):
+        g = json.loads((tmp_path / "nodes" / f"gateway-{seg}.json").read_text())
+        assert g["bus_send_failed"] == 0 and g["payload_errors"] == 0, g
+    for i in range(1, 5):
+        node = s["nodes"][f"motor-{i}"]
+        assert node["final_status"] in ("RUNNING", "EXTRAPOLATING")
+        assert node["frames"]["accepted"] > 100 and not node["frames"]["rejected"]
+    assert (tmp_path / "demo.rrd").stat().st_size > 0
+
+
+def test_a_gateway_hop_needs_zenoh_and_the_simulated_bus(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [*CLI, "demo", "--no-zenoh", "--set", "network.gateway_hop=true", "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2 and "network.gateway_hop" in done.stderr
+    assert not (tmp_path / "r").exists()
