@@ -43,6 +43,8 @@ def _run(args: argparse.Namespace) -> int:
         session = open_session("router", args.connect, listen, args.zenoh_config)
     except ZenohSetupError as exc:
         return fail_usage(UsageError(str(exc)))
+    config = args.zenoh_config
+    where = f"the endpoints of {config}" if config and not args.listen else ", ".join(listen)
     stopping = {"flag": False}
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -51,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     print(
-        f"canflock zenoh-router: listening on {', '.join(listen)} (zid {session.zid()})",
+        f"canflock zenoh-router: listening on {where} (zid {session.zid()})",
         file=sys.stderr,
         flush=True,
     )
