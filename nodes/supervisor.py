@@ -174,6 +174,11 @@ def run_demo(
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
     too (demo.rrd, demo.png in the run folder); ``view`` ("spawn" or a viewer URL) shows the
     recording live."""
+    hop = rig.network.gateway_hop
+    if hop and not (zenoh and bus_url is None):  # before anything is written or started
+        raise ValueError(
+            "network.gateway_hop needs zenoh and the simulated bus (no --no-zenoh, --bus)"
+        )
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
     scenario_path = write_scenario(run, data)
@@ -181,11 +186,6 @@ def run_demo(
     own_broker = bus_url is None
     tag = f"demo-{os.getpid()}-{int(time.time() * 1000) % 100000}"
     url = bus_url or f"simbus:{tag}"
-    hop = rig.network.gateway_hop
-    if hop and not (zenoh and own_broker):
-        raise ValueError(
-            "network.gateway_hop needs zenoh and the simulated bus (no --no-zenoh, --bus)"
-        )
     follower_url = f"simbus:{tag}-b" if hop else url  # the followers' segment
     children: list[Child] = []
     services = Services()

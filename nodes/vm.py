@@ -44,7 +44,6 @@ from typing import IO, Final
 EXIT_MISSING: Final = 2
 EXIT_TIMEOUT: Final = 124
 EXIT_VM_FAILED: Final = 125
-IFNAME_RE: Final = re.compile(r"[A-Za-z0-9_.-]{1,15}")
 #: the kernel modules the guest loads (vcan needs can and can-dev; raw sockets need can-raw)
 MODULES: Final = ("vcan", "can-raw")
 
@@ -159,9 +158,21 @@ def missing_prerequisites(
 
 
 def check_interfaces(names: Sequence[str]) -> None:
+    """VmError for a name ``canflock vcan`` would refuse (sim_bus.vcan.check_ifname)."""
+    from canflock.sim_bus.vcan import VcanPrerequisiteError, check_ifname
+
     for name in names:
-        if not IFNAME_RE.fullmatch(name):
-            raise VmError(f"invalid network interface name {name!r}: 1-15 of A-Z a-z 0-9 _ . -")
+        try:
+            check_ifname(name)
+        except VcanPrerequisiteError:
+            raise VmError(
+                f"invalid network interface name {name!r}: 1-15 of A-Z a-z 0-9 _ . -"
+            ) from None
+
+
+def boot_kernel(cfg: VmConfig) -> Path:
+    """The kernel to boot: --kernel, else the newest with vcan (prerequisites checked)."""
+    return cfg.kernel or find_kernels(cfg.boot, cfg.modules)[0].image
 
 
 def default_cache_dir() -> Path:
@@ -351,7 +362,7 @@ def run_in_vm(
         return EXIT_MISSING
     try:
         check_interfaces(cfg.interfaces)
-        kernel = cfg.kernel or find_kernels(cfg.boot, cfg.modules)[0].image
+        kernel = boot_kernel(cfg)
         cache = cfg.cache_dir or default_cache_dir()
         trees = python_trees() if cfg.images else []
         disks = [ensure_image(t, cache, log) for t in trees]

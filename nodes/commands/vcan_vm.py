@@ -98,8 +98,7 @@ def _run(args: argparse.Namespace) -> int:
         for m in missing:
             print(f"missing: {m}")
         if not missing:
-            kernel = cfg.kernel or vm.find_kernels(cfg.boot, cfg.modules)[0].image
-            print(f"ready: {kernel} has vcan; qemu, busybox and virtme-ng are here")
+            print(f"ready: {vm.boot_kernel(cfg)} has vcan; qemu, busybox and virtme-ng are here")
         return vm.EXIT_MISSING if missing else 0
     if not command:
         print("canflock vcan-vm: give the command after --, e.g. canflock vcan-vm -- ip link")
