@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 import select
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +33,7 @@ from typing import Any
 import can
 
 from canflock.sim_bus import wire
-from canflock.sim_bus.config import BusConfig, faults_from_dict
+from canflock.sim_bus.config import BusConfig, Faults, faults_from_dict
 from canflock.sim_bus.model import BUS_OFF, PASSIVE, BusModel, Frame, Transmission
 
 MAX_BACKLOG = 4 * 2**20  # bytes of undelivered output per client before frames are dropped
@@ -242,7 +244,7 @@ class Broker:
                     )
                 else:
                     self._handle(conn, *wire.parse(body))
-        except (wire.WireError, ValueError, TypeError, KeyError):
+        except (wire.WireError, ValueError, TypeError, KeyError, struct.error):
             self._drop(conn, garbage=True)
 
     def _handle(self, conn: ClientConn, kind: int, value: Any) -> None:
@@ -277,7 +279,11 @@ class Broker:
                 reply = self._set_filters(conn, value)
             else:
                 reply = self.control(value)
-            conn.out += wire.control(reply, wire.REPLY)
+            try:
+                record = wire.control(reply, wire.REPLY)
+            except wire.WireError as exc:  # too large: the request was fine, the answer is not
+                record = wire.control({"op": "error", "error": str(exc)}, wire.REPLY)
+            conn.out += record
         else:
             raise wire.WireError(f"unexpected record type {kind} from a client")
 
@@ -311,12 +317,15 @@ class Broker:
             }
         if op == "faults":
             try:
-                self.model.set_faults(faults_from_dict(request.get("faults", {})))
+                self.model.set_faults(_usable(faults_from_dict(request.get("faults", {}))))
             except (ValueError, TypeError) as exc:
                 return {"op": "error", "error": str(exc)}
             return {"op": "faults", "ok": True}
         if op == "bus_off":
-            ok = self.model.force_bus_off(str(request.get("node")), request.get("recover_after_s"))
+            after = request.get("recover_after_s")
+            if after is not None and not (_is_number(after) and 0 <= after < math.inf):
+                return {"op": "error", "error": "recover_after_s must be a finite number >= 0"}
+            ok = self.model.force_bus_off(str(request.get("node")), after)
             return {"op": "bus_off", "ok": ok}
         if op == "ping":
             return {"op": "pong", "now": self.shared_time(self.clock())}
@@ -424,3 +433,26 @@ class Broker:
             self.listener.close()
         with contextlib.suppress(OSError):
             self.path.unlink(missing_ok=True)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _usable(faults: Faults) -> Faults:
+    """``faults`` if the model can run them; TypeError for values of a type the config's checks
+    let through but the bus model cannot use (a control request is JSON from any client: a
+    float identifier or DLC, NaN histogram weights would break the broker's loop later)."""
+    for spec in faults.interference:
+        if type(spec.arbitration_id) is not int or type(spec.dlc) is not int:
+            raise TypeError("interference arbitration_id and dlc must be integers")
+        if not isinstance(spec.name, str):
+            raise TypeError("interference name must be a string")
+        for v in (spec.period_s, spec.share):
+            if v is not None and not (_is_number(v) and math.isfinite(v)):
+                raise TypeError("interference period_s and share must be finite numbers")
+        if spec.stop_s is not None and not _is_number(spec.stop_s):
+            raise TypeError("interference stop_s must be a number")
+    if not all(_is_number(w) and math.isfinite(w) for w in faults.delay.weights):
+        raise TypeError("delay weights must be finite numbers")
+    return faults

@@ -95,7 +95,7 @@ class SimBus(BusABC):
         self.send_timeout = send_timeout
         self.spin_s = spin_s
         self.name = name or f"{os.path.basename(sys.argv[0]) or 'python'}-{os.getpid()}"
-        self._reader = wire.Reader()
+        self._reader = wire.Reader(wire.MAX_REPLY)  # replies (stats) may exceed MAX_RECORD
         self._pending: deque[tuple[float, Message]] = deque()  # (due on time.monotonic, frame)
         self._replies: deque[dict[str, Any]] = deque()
         self._state = BusState.ACTIVE

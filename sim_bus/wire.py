@@ -41,7 +41,8 @@ from dataclasses import dataclass
 from typing import Any
 
 VERSION = 1
-MAX_RECORD = 4096
+MAX_RECORD = 4096  # bytes of a record body a client may send (and of every other record)
+MAX_REPLY = 1 << 20  # bytes of a REPLY body: stats grow with the clients (a full rig > 4096)
 MAX_NAME = 64
 MAX_FILTERS = 64
 MAX_ID = 0x1FFFFFFF  # 29-bit identifiers (and the widest filter mask)
@@ -132,7 +133,7 @@ def state(code: int, tec: int, rec: int, refused: int = 0) -> bytes:
 
 def control(obj: dict[str, Any], kind: int = CONTROL) -> bytes:
     body = json.dumps(obj, separators=(",", ":")).encode()
-    if len(body) + 1 > MAX_RECORD:
+    if len(body) + 1 > (MAX_REPLY if kind == REPLY else MAX_RECORD):
         raise WireError("control record too large")
     return _record(bytes((kind,)) + body)
 
@@ -185,10 +186,12 @@ def check_filters(request: dict[str, Any]) -> tuple[Filter, ...]:
 
 class Reader:
     """Splits a byte stream into records; ``feed`` returns the complete ones as
-    (type, parsed body) pairs, raising WireError on anything malformed."""
+    (type, parsed body) pairs, raising WireError on anything malformed (a length above
+    ``max_record`` included: the reader never waits for, nor buffers, more than that)."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_record: int = MAX_RECORD) -> None:
         self._buf = bytearray()
+        self._max = max_record
 
     def feed(self, chunk: bytes) -> list[tuple[int, Any]]:
         return [parse(body) for body in self.records(chunk)]
@@ -202,7 +205,7 @@ class Reader:
         end = len(buf)
         while end - pos >= 4:
             (length,) = _LEN.unpack_from(buf, pos)
-            if not 1 <= length <= MAX_RECORD:
+            if not 1 <= length <= self._max:
                 raise WireError(f"record length {length} out of range")
             if end - pos - 4 < length:
                 break
@@ -214,6 +217,8 @@ class Reader:
 
 def parse(body: bytes) -> tuple[int, Any]:
     """(type, value) of one record body."""
+    if not body:
+        raise WireError("empty record")
     kind = body[0]
     try:
         if kind == TX:
@@ -244,6 +249,9 @@ def parse(body: bytes) -> tuple[int, Any]:
             if not isinstance(obj, dict):
                 raise WireError("control body must be a JSON object")
             return kind, obj
-    except (struct.error, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except WireError:
+        raise
+    # ValueError: also an integer too long for int(); RecursionError: JSON nested too deep
+    except (struct.error, ValueError, RecursionError) as exc:
         raise WireError(f"malformed record of type {kind}: {exc}") from None
     raise WireError(f"unknown record type {kind}")
