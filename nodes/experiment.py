@@ -234,6 +234,8 @@ def _read(source: str) -> tuple[str, Path | None, dict[str, Any]]:
         text = resources.files("canflock.nodes.sweeps").joinpath(f"{source}.toml").read_text()
         label, where = f"sweep {source}", None
     else:
+        if path.is_dir():
+            raise SweepError(source, "", "is a folder, not a sweep file")
         if not path.is_file():
             names = ", ".join(shipped_names())
             raise SweepError(source, "", f"no such file or shipped sweep (shipped: {names})")

@@ -34,6 +34,7 @@ before anything runs. Presets ship in ``canflock.nodes.presets``.
 from __future__ import annotations
 
 import copy
+import datetime
 import json
 import tomllib
 from collections.abc import Mapping
@@ -88,6 +89,8 @@ def _read_toml(source: str) -> tuple[str, dict[str, Any]]:
         if not path.exists():
             names = ", ".join(preset_names())
             raise ScenarioFileError(source, "", f"no such file or preset (presets: {names})")
+        if path.is_dir():
+            raise ScenarioFileError(source, "", "is a folder, not a scenario file")
         try:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
@@ -127,12 +130,18 @@ def _resolve(source: str, seen: tuple[str, ...] = ()) -> tuple[str, dict[str, An
         raise ScenarioFileError(label, "extends", f"{parent!r} extends itself")
     if not Path(parent).is_absolute() and not Path(parent).exists() and "/" in parent:
         parent = str(Path(source).parent / parent)
+    if parent not in preset_names() and not Path(parent).exists():
+        names = ", ".join(preset_names())
+        raise ScenarioFileError(
+            label, "extends", f"no such file or preset {parent!r} (presets: {names})"
+        )
     _, base = _resolve(parent, (*seen, source))
     return label, _merge(base, data)
 
 
 def _validate(cls: Any, data: Any, label: str, key: str) -> Any:
     """Validate data into cls (a dataclass or a tuple type), strict JSON semantics."""
+    _reject_datetimes(data, label, key)
     try:
         return pydantic.TypeAdapter(cls).validate_json(json.dumps(data), strict=True)
     except pydantic.ValidationError as exc:
@@ -150,6 +159,21 @@ def _validate(cls: Any, data: Any, label: str, key: str) -> Any:
         raise ScenarioFileError(label, ".".join(x for x in (key, loc) if x), msg) from None
     except (TypeError, ValueError) as exc:  # e.g. a TOML date where a number belongs
         raise ScenarioFileError(label, key, str(exc)) from None
+
+
+def _reject_datetimes(data: Any, label: str, key: str) -> None:
+    """ScenarioFileError at the first TOML date or time in data: no setting takes one."""
+    if isinstance(data, datetime.date | datetime.time):
+        raise ScenarioFileError(label, key, f"a date or time ({data}) is not a valid value here")
+    items = (
+        data.items()
+        if isinstance(data, dict)
+        else enumerate(data)
+        if isinstance(data, list)
+        else ()
+    )
+    for k, v in items:
+        _reject_datetimes(v, label, f"{key}[{k}]" if isinstance(k, int) else f"{key}.{k}")
 
 
 def _loc(part: str | int) -> str:

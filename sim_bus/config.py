@@ -12,6 +12,8 @@ import random
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
+from canflock.sim_bus.url import BusUrlError, parse_url
+
 STRICT_DATA = {"extra": "forbid", "allow_inf_nan": False}
 Stuffing = Literal["worst", "exact", "none"]
 DelayKind = Literal["none", "fixed", "uniform", "normal", "histogram"]
@@ -206,6 +208,10 @@ class BusConfig:
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
+        try:
+            parse_url(self.url)
+        except BusUrlError as exc:
+            raise BusConfigError("url", str(exc)) from None
         if not 10_000 <= self.bitrate <= 100_000_000:
             raise BusConfigError("bitrate", f"must be 10 kbit/s .. 100 Mbit/s (got {self.bitrate})")
         if not self.bitrate <= self.data_bitrate <= 100_000_000:

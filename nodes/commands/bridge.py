@@ -28,5 +28,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.nodes.bridge import main
+    from canflock.nodes.commands.common import run_node
 
-    return main(args)
+    return run_node(main, args)

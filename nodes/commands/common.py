@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -34,19 +35,65 @@ def add_scenario_args(parser: argparse.ArgumentParser) -> None:
 
 
 def load_scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario named by the arguments, or UsageError with the file, key and reason."""
-    from canflock.nodes import scenario_file
+    """The scenario named by the arguments, or UsageError with the file, key and reason.
 
-    try:
-        return scenario_file.load(args.scenario, args.overrides)
-    except scenario_file.ScenarioFileError as exc:
-        raise UsageError(str(exc)) from None
+    The whole file is checked ([bus], [network] and [leader] too), as every command does."""
+    return load_rig(args).scenario
 
 
 def fail_usage(exc: UsageError) -> int:
     """Print a usage error and return exit code 2."""
     print(f"canflock: {exc}", file=sys.stderr)
     return 2
+
+
+def check_output_dir(path: Path, option: str) -> None:
+    """UsageError unless ``path`` is a folder or can be created as one; creates nothing.
+
+    Commands check their output paths with this (or ``check_output_file``) before they start
+    anything, so a bad path costs no run."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: is a file, not a folder")
+    _check_parents(path, option)
+
+
+def check_output_file(path: Path, option: str) -> None:
+    """UsageError unless ``path`` can be written as a file (missing folders may be created)."""
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder, not a file")
+    _check_parents(path, option)
+
+
+def _check_parents(path: Path, option: str) -> None:
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: cannot be created: {parent} is a file, not a folder")
+
+
+def check_bus_url(url: str, option: str = "--bus") -> None:
+    """UsageError unless ``url`` is a well-formed bus URL (``canflock.sim_bus.url``)."""
+    from canflock.sim_bus.url import BusUrlError, parse_url
+
+    try:
+        parse_url(url)
+    except BusUrlError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def run_node(main: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """``main(args)`` of a node process (leader, motor, bridge, gateway) after the checks they
+    share: --bus well-formed and --out a folder that can be created; else exit code 2 before
+    the node joins a bus or zenoh."""
+    try:
+        if args.bus is not None:
+            check_bus_url(args.bus)
+        if args.out is not None:
+            check_output_dir(args.out, "--out")
+    except UsageError as exc:
+        return fail_usage(exc)
+    return main(args)
 
 
 @contextmanager

@@ -75,7 +75,12 @@ def _run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from canflock.nodes import scenario_file
-    from canflock.nodes.commands.common import UsageError, fail_usage
+    from canflock.nodes.commands.common import (
+        UsageError,
+        check_bus_url,
+        check_output_dir,
+        fail_usage,
+    )
     from canflock.nodes.supervisor import run_demo
 
     console = Console(stderr=True)
@@ -98,21 +103,18 @@ def _run(args: argparse.Namespace) -> int:
         if args.view is not None:
             _check_view(args)
         if args.bus is not None:
-            from canflock.sim_bus.url import parse_url
-
-            parse_url(args.bus)
+            check_bus_url(args.bus)
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        run = args.out or Path("runs") / f"demo-{stamp}"
+        check_output_dir(run, "--out")
     except scenario_file.ScenarioFileError as exc:
         return fail_usage(UsageError(str(exc)))
-    except UsageError as exc:
-        return fail_usage(exc)
-    except ValueError as exc:
+    except (UsageError, ValueError) as exc:
         return fail_usage(UsageError(str(exc)))
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run = args.out or Path("runs") / f"demo-{stamp}"
     try:
         run.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        return fail_usage(UsageError(f"cannot create the run folder {run}: {exc}"))
+        return fail_usage(UsageError(f"--out {run}: cannot be created: {exc.strerror or exc}"))
     stopping = {"flag": False}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:

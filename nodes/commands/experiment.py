@@ -122,7 +122,7 @@ def _report(out: Path) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from canflock.nodes.commands.common import UsageError, progress_bar
+    from canflock.nodes.commands.common import UsageError, check_output_dir, progress_bar
     from canflock.nodes.experiment import SweepError
     from canflock.nodes.experiment_modes import NO_VCAN, ModeUnavailable
     from canflock.nodes.experiment_plan import load_plan
@@ -151,10 +151,11 @@ def _run(args: argparse.Namespace) -> int:
             f"{sweep.name}: {len(plan.points)} points, {len(runs)} runs ({', '.join(sweep.modes)})"
         )
         return 0
+    check_output_dir(out, "--out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"cannot create the output folder {out}: {exc}") from None
+        raise UsageError(f"--out {out}: cannot be created: {exc.strerror or exc}") from None
     done = set() if args.fresh else done_keys(read_records(out), sweep.hash)
     todo = sum(1 for p, m, r in runs if (p.id, m, r) not in done)
     if done:

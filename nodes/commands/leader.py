@@ -19,6 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def _run(args: argparse.Namespace) -> int:
+    from canflock.nodes.commands.common import run_node
     from canflock.nodes.leader import main
 
-    return main(args)
+    return run_node(main, args)

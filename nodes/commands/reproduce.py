@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -34,15 +33,22 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
-    from canflock.nodes.commands.common import progress_bar
+    from canflock.nodes.commands.common import (
+        UsageError,
+        check_output_dir,
+        fail_usage,
+        progress_bar,
+    )
     from canflock.nodes.reproduce import plan, reproduce
 
     out: Path = args.out
     try:
+        check_output_dir(out, "--out")
         out.mkdir(parents=True, exist_ok=True)
+    except UsageError as exc:
+        return fail_usage(exc)
     except OSError as exc:
-        print(f"canflock: cannot create the output folder {out}: {exc}", file=sys.stderr)
-        return 2
+        return fail_usage(UsageError(f"--out {out}: cannot be created: {exc.strerror or exc}"))
     n_runs = len(plan())
     n_figs = 0 if args.no_figures else 3 * (2 * 4 + 4 * 5) + 5
     n_rec = 0 if args.no_recording else 1

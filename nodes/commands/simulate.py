@@ -28,10 +28,17 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from canflock.control.simulate import robustness, simulate
-    from canflock.nodes.commands.common import UsageError, fail_usage, load_scenario
+    from canflock.nodes.commands.common import (
+        UsageError,
+        check_output_dir,
+        fail_usage,
+        load_scenario,
+    )
 
     try:
         scenario = load_scenario(args)
+        if args.out:
+            check_output_dir(args.out, "--out")
     except UsageError as exc:
         return fail_usage(exc)
     traj = simulate(scenario)

@@ -200,12 +200,16 @@ def run_snapshot(args: argparse.Namespace) -> int:
     """Exit 0 with the PNG written, 1 if the viewer failed or timed out, 2 on bad input."""
     rrd, png = args.rrd, args.png
     problem = None
-    if not rrd.is_file():
+    if rrd.is_dir():
+        problem = f"{rrd}: is a folder, not a recording (.rrd)"
+    elif not rrd.is_file():
         problem = f"no such recording: {rrd}"
     elif not SIZE.match(args.window_size):
         problem = f"--window-size {args.window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720"
     elif not args.timeout > 0:
         problem = f"--timeout: must be positive (got {args.timeout})"
+    elif png.is_dir():
+        problem = f"cannot write {png}: it is a folder"
     elif not png.parent.is_dir():
         problem = f"cannot write {png}: no folder {png.parent}"
     try:

@@ -303,16 +303,19 @@ class _Signals:
 
 def _options(args: argparse.Namespace) -> tuple[Rig, str, SuperviseConfig]:
     """The rig, bus URL and configuration of the arguments, or UsageError."""
-    from canflock.nodes.commands.common import UsageError, load_rig
+    from canflock.nodes.commands.common import (
+        UsageError,
+        check_bus_url,
+        check_output_file,
+        load_rig,
+    )
     from canflock.protocol import ids
-    from canflock.sim_bus.url import BusUrlError, parse_url
 
     rig = load_rig(args)
     url = args.bus or rig.bus.url
-    try:
-        parse_url(url)
-    except BusUrlError as exc:
-        raise UsageError(str(exc)) from None
+    check_bus_url(url)
+    if args.log is not None:
+        check_output_file(args.log, "--log")
     for key in ("duration", "start_timeout", "silent_after", "status_every"):
         value = getattr(args, key)
         if value is not None and not (value >= 0 if key == "duration" else value > 0):

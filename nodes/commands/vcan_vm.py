@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import re
+import sys
 from pathlib import Path
 
 DESCRIPTION = """\
@@ -77,9 +79,36 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=_run)
 
 
+def _check(args: argparse.Namespace) -> None:
+    """UsageError for options that cannot work, before the prerequisites are looked at."""
+    from canflock.nodes.commands.common import UsageError, check_output_dir
+    from canflock.sim_bus.vcan import VcanPrerequisiteError, check_ifname
+
+    if args.cpus < 1:
+        raise UsageError(f"--cpus: must be >= 1 (got {args.cpus})")
+    if not args.timeout > 0:
+        raise UsageError(f"--timeout: must be > 0 (got {args.timeout})")
+    if not re.fullmatch(r"[1-9][0-9]*[KMGTkmgt]?", args.memory):
+        raise UsageError(f"--memory {args.memory!r}: expected a size such as 2G or 512M")
+    for name in args.interface or ():
+        try:
+            check_ifname(name)
+        except VcanPrerequisiteError as exc:
+            raise UsageError(f"--interface: {exc}") from None
+    for d in args.rwdir:
+        check_output_dir(d, "--rwdir")
+    if args.cache_dir is not None:
+        check_output_dir(args.cache_dir, "--cache-dir")
+
+
 def _run(args: argparse.Namespace) -> int:
     from canflock.nodes import vm
+    from canflock.nodes.commands.common import UsageError, fail_usage
 
+    try:
+        _check(args)
+    except UsageError as exc:
+        return fail_usage(exc)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     cfg = vm.VmConfig(
         kernel=args.kernel,
@@ -101,6 +130,9 @@ def _run(args: argparse.Namespace) -> int:
             print(f"ready: {vm.boot_kernel(cfg)} has vcan; qemu, busybox and virtme-ng are here")
         return vm.EXIT_MISSING if missing else 0
     if not command:
-        print("canflock vcan-vm: give the command after --, e.g. canflock vcan-vm -- ip link")
+        print(
+            "canflock vcan-vm: give the command after --, e.g. canflock vcan-vm -- ip link",
+            file=sys.stderr,
+        )
         return vm.EXIT_MISSING
     return vm.run_in_vm(command, cfg)

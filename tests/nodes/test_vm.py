@@ -152,7 +152,7 @@ def test_the_command_line_checks_and_explains(tmp_path: Path) -> None:
     assert done.returncode == vm.EXIT_MISSING
     assert "missing: qemu (qemu-system-x86_64): apt-get install qemu-system-x86" in done.stdout
     empty = subprocess.run([*CLI, "vcan-vm"], capture_output=True, text=True, check=False)
-    assert empty.returncode == vm.EXIT_MISSING and "give the command after --" in empty.stdout
+    assert empty.returncode == vm.EXIT_MISSING and "give the command after --" in empty.stderr
     helped = subprocess.run(
         [*CLI, "vcan-vm", "--help"], capture_output=True, text=True, check=False
     )
