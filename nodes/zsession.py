@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -61,8 +62,14 @@ def config(
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for key, endpoints in (("listen", listen), ("connect", connect)):
+        try:
+            c.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+        except Exception:  # zenoh.ZError: an endpoint that is not protocol/address
+            raise ZenohSetupError(
+                f"bad zenoh {key} endpoint among {', '.join(endpoints)}: write "
+                "<protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+            ) from None
     if mode != "router":
         # a client whose router is not up yet keeps trying instead of failing at once
         c.insert_json5("connect/timeout_ms", "-1")
@@ -82,7 +89,25 @@ def open_session(
         return zenoh.open(cfg)
     except Exception as exc:
         where = ", ".join(listen or connect) or "the configured endpoints"
-        raise ZenohSetupError(f"cannot open a zenoh {mode} session on {where}: {exc}") from None
+        reason = str(exc)
+        if config_file or os.environ.get(ENV):
+            reason = _reason_with_hint(cfg, reason)
+        raise ZenohSetupError(f"cannot open a zenoh {mode} session on {where}: {reason}") from None
+
+
+def _reason_with_hint(cfg: zenoh.Config, reason: str) -> str:
+    """zenoh's reason without its Rust source location and, for tls/ endpoints, what to check
+    (zenoh logs why a handshake failed, e.g. UnknownCA or CertificateRequired, only where its
+    log is enabled; its error says "Unable to connect" and no more)."""
+    reason = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", reason.strip())
+    endpoints = cfg.get_json("connect/endpoints") + cfg.get_json("listen/endpoints")
+    if "tls/" not in endpoints:
+        return reason
+    return (
+        f"{reason.rstrip('!. ')} (is the router up? does its certificate verify against "
+        "transport.link.tls.root_ca_certificate, and, if it requires mTLS, is enable_mtls true "
+        "with a connect_certificate and connect_private_key signed by its CA?)"
+    )
 
 
 def rig_key(rig: str, *parts: str) -> str:
