@@ -233,6 +233,7 @@ class BridgeNode:
             "name": "bridge",
             "frames_in": self.frames,
             "published": self.published,
+            "seq": dict(self.seq),  # per key: samples published (the next sequence number)
             "ticks": self.ticks,
             "J": self.state.J,
             "rejected": {r.value: n for r, n in self.receiver.rejections.items() if n},
@@ -280,7 +281,7 @@ def scenario_text(source: str, overrides: list[str]) -> str:
 def main(args: argparse.Namespace) -> int:
     """``canflock bridge``: run until SIGINT or SIGTERM."""
     from canflock.nodes.commands.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.node import run_realtime, write_outputs
+    from canflock.nodes.node import run_realtime, save_outputs
     from canflock.nodes.runtime import open_node_bus, realtime_clock
     from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
 
@@ -328,9 +329,9 @@ def main(args: argparse.Namespace) -> int:
         token.undeclare()
         queryable.undeclare()
         session.close()
-    write_outputs(args.out, "bridge", node.statistics(stats.summary()), {})
+    wrote = save_outputs(args.out, "bridge", node.statistics(stats.summary()), {})
     print(
         f"bridge: {node.frames} frames in, {node.published} samples out; {stats.format()}",
         file=sys.stderr,
     )
-    return 0
+    return 0 if wrote else 1

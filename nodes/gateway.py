@@ -437,7 +437,7 @@ def main(args: argparse.Namespace) -> int:
     import zenoh
 
     from canflock.nodes.commands.common import UsageError, fail_usage, load_rig_or_default
-    from canflock.nodes.node import write_outputs
+    from canflock.nodes.node import save_outputs
     from canflock.nodes.runtime import open_node_bus, realtime_clock
     from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
 
@@ -540,6 +540,6 @@ def main(args: argparse.Namespace) -> int:
             bus.shutdown()
         session.close()
     stats = gw.statistics()
-    write_outputs(args.out, f"gateway-{segment}", stats, {})
+    wrote = save_outputs(args.out, f"gateway-{segment}", stats, {})
     print(json.dumps(stats), file=sys.stderr)
-    return 0
+    return 0 if wrote else 1

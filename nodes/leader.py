@@ -24,7 +24,7 @@ from canflock.control.plants import PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
 from canflock.control.variation import Variation
-from canflock.nodes.node import NodeBase, SampleLog, write_outputs
+from canflock.nodes.node import NodeBase, SampleLog, save_outputs
 from canflock.nodes.rig import Rig
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
@@ -193,6 +193,6 @@ def main(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
         presence.close()
-    write_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
+    wrote = save_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
     print(f"{node.name}: {node.frames} reference frames; {stats.format()}", file=sys.stderr)
-    return 0
+    return 0 if wrote else 1

@@ -26,7 +26,7 @@ import numpy as np
 
 from canflock.control.kernel import N_MEMORY, law_one
 from canflock.control.plant_runner import PlantRunner
-from canflock.nodes.node import NodeBase, SampleLog, write_outputs
+from canflock.nodes.node import NodeBase, SampleLog, save_outputs
 from canflock.nodes.rig import Rig
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
@@ -354,9 +354,9 @@ def main(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
         presence.close()
-    write_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
+    wrote = save_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
     print(
         f"{node.name}: {node.period} periods, status {node.status.name}; {stats.format()}",
         file=sys.stderr,
     )
-    return 0
+    return 0 if wrote else 1

@@ -10,9 +10,11 @@ same node code runs in tests and in use.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
+import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -20,6 +22,7 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from canflock.nodes import atomic
 from canflock.nodes.clock import Clock, SteppedClock
 from canflock.nodes.scheduler import LoopStats, Scheduler
 from canflock.protocol import ids
@@ -81,6 +84,8 @@ class NodeBase:
         self.sent = 0
         self.send_failures = 0
         self.received = 0
+        self.bus_errors = 0  # receive errors: the bus went away or sent garbage
+        self.bus_error: str | None = None  # the latest, for the record
         self.done = False
         self._messages: dict[int, can.Message] = {}
 
@@ -138,7 +143,9 @@ class NodeBase:
         while True:
             try:
                 msg = self.bus.recv(0.0)
-            except can.CanError:
+            except can.CanError as exc:
+                self.bus_errors += 1
+                self.bus_error = str(exc)
                 return
             if msg is None:
                 return
@@ -151,6 +158,7 @@ class NodeBase:
             "sent": self.sent,
             "send_failures": self.send_failures,
             "received": self.received,
+            "bus_errors": self.bus_errors,
             "accepted": self.receiver.accepted,
             "lost": self.receiver.lost,
             "rejected": {r.value: n for r, n in self.receiver.rejections.items() if n},
@@ -175,10 +183,27 @@ def write_outputs(
     if out_dir is None:
         return
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / f".{name}.json.tmp"
-    tmp.write_text(json.dumps(stats, indent=1, default=_plain))
-    tmp.replace(out_dir / f"{name}.json")
-    np.savez_compressed(out_dir / f"{name}.npz", **arrays)  # type: ignore[arg-type]
+    # samples first: a statistics file means the node's outputs are complete
+    atomic.save_npz(out_dir / f"{name}.npz", arrays)
+    atomic.write_text(out_dir / f"{name}.json", json.dumps(stats, indent=1, default=_plain))
+
+
+def save_outputs(
+    out_dir: Path | None, name: str, stats: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> bool:
+    """``write_outputs``, or one clear line on stderr when the disk refuses (False)."""
+    try:
+        write_outputs(out_dir, name, stats, arrays)
+    except OSError as exc:
+        with contextlib.suppress(OSError):  # stderr may be a log on the same full disk
+            print(
+                f"{name}: cannot write its statistics and samples to {out_dir}: "
+                f"{exc.strerror or exc}",
+                file=sys.stderr,
+                flush=True,
+            )
+        return False
+    return True
 
 
 def _plain(obj: object) -> object:

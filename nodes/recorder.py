@@ -75,6 +75,7 @@ APPLICATION_ID = "canflock"
 TIMELINE = "bus_time"
 VIEWER_URL = re.compile(r"^rerun(\+https?)?://[^/\s]+/proxy$")
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
+MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
 Emit = Callable[[np.ndarray, np.ndarray], None]  # (bus_time ns, values) -> send_columns
 
 
@@ -386,7 +387,7 @@ class Recorder:
                     ks.mismatched += 1
                 return False
             seq, t = header[4], header[5]
-            if not math.isfinite(t):
+            if not -MAX_BUS_TIME_S < t < MAX_BUS_TIME_S:  # NaN and inf included
                 ks.malformed += 1
                 return False
             if not ks.sequence(seq, t):
@@ -794,7 +795,16 @@ def run_recorder(args: argparse.Namespace) -> int:
         try:
             stats = recorder.run(stop, args.duration)
         except Exception as exc:  # the file is closed by run(); say what broke, in one line
-            print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            from canflock.nodes.atomic import disk_full
+
+            if args.out is not None and disk_full(args.out.parent):
+                print(
+                    f"canflock record: the disk under {args.out} is full (No space left on "
+                    "device): recording stopped; the file reads up to the last chunk written",
+                    file=sys.stderr,
+                )
+            else:
+                print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
         finally:
             with contextlib.suppress(Exception):

@@ -25,11 +25,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import can
 import tomli_w
 
+from canflock.nodes import atomic
+from canflock.nodes.buslog import BusLog
 from canflock.nodes.node import NodeBase
 from canflock.nodes.rig import Rig
 from canflock.nodes.summary import summarize_run
@@ -48,6 +50,7 @@ class Child:
     node_id: int
     proc: subprocess.Popen[bytes]
     log: IO[bytes]
+    argv: list[str] = field(default_factory=list)
     heartbeat_seen: float | None = None
     status: int = 0
     exit_code: int | None = None
@@ -104,6 +107,53 @@ class Supervisor(NodeBase):
                 )
 
 
+class RunHooks(Protocol):
+    """Called by ``run_demo`` while the rig runs (the fault campaign injects through it)."""
+
+    def started(self, ctx: RunContext) -> None: ...  # right after the start command
+
+    def tick(self, ctx: RunContext) -> None: ...  # every pass of the run loop (~50 Hz)
+
+    def stopping(self, ctx: RunContext) -> None: ...  # right after the stop command
+
+
+@dataclass
+class RunContext:
+    """The running rig as ``RunHooks`` see it."""
+
+    sup: Supervisor
+    children: list[Child]
+    services: Services
+    run: Path
+    rig: Rig
+    tag: str  # the rig's zenoh name
+    url: str  # the bus
+    logs: Path
+    t_start: float  # time.monotonic() of the start command
+
+    def now(self) -> float:
+        """The bus clock."""
+        return bus_clock(self.sup.bus)
+
+    def pid(self, name: str) -> int:
+        """The process id of node or service ``name`` (KeyError if there is none)."""
+        for c in self.children:
+            if c.name == name:
+                return c.proc.pid
+        return self.services.procs[name][0].pid
+
+    def restart(self, name: str) -> None:
+        """Start node or service ``name`` again (it must have ended); its log goes on."""
+        for c in self.children:
+            if c.name == name:
+                if c.proc.poll() is None:
+                    raise RuntimeError(f"{name} is still running")
+                c.proc = subprocess.Popen([*CLI, *c.argv], stdout=c.log, stderr=subprocess.STDOUT)
+                c.exit_code = None
+                return
+        self.services.restart(name, self.logs)
+
+
 def bus_clock(bus: can.BusABC) -> float:
     """A simulated segment's shared clock, else the wall clock (epoch s, as SocketCAN)."""
     now = getattr(bus, "now", None)
@@ -122,14 +172,25 @@ class Services:
     """The processes that are not CAN nodes: zenoh router, bus broker, bridge, recorder."""
 
     procs: dict[str, tuple[subprocess.Popen[bytes], IO[bytes]]] = field(default_factory=dict)
+    argv: dict[str, list[str]] = field(default_factory=dict)
     zenoh: Any = None  # the supervisor's own zenoh session
     token: Any = None
 
     def start(self, name: str, argv: list[str], logs: Path) -> subprocess.Popen[bytes]:
-        log = (logs / f"{name}.log").open("wb")
+        """Start (or, after it ended, restart: its log goes on) the service ``name``."""
+        log = (logs / f"{name}.log").open("ab")
         proc = subprocess.Popen([*CLI, *argv], stdout=log, stderr=subprocess.STDOUT)
         self.procs[name] = (proc, log)
+        self.argv[name] = argv
         return proc
+
+    def restart(self, name: str, logs: Path) -> subprocess.Popen[bytes]:
+        """Start ``name`` again with its arguments (it must have ended)."""
+        proc, log = self.procs.pop(name)
+        if proc.poll() is None:
+            raise RuntimeError(f"{name} is still running")
+        log.close()
+        return self.start(name, self.argv[name], logs)
 
     def stop(self, name: str, timeout: float = 10.0) -> int | None:
         """SIGTERM (the service flushes and exits), SIGKILL after the timeout."""
@@ -169,11 +230,14 @@ def run_demo(
     stop_flag: Any = None,
     zenoh: bool = True,
     view: str | None = None,
+    hooks: RunHooks | None = None,
+    screenshot: bool = True,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
-    too (demo.rrd, demo.png in the run folder); ``view`` ("spawn" or a viewer URL) shows the
-    recording live."""
+    too (demo.rrd, and with ``screenshot`` demo.png, in the run folder); ``view`` ("spawn" or a
+    viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
+    rig has started and at every pass of the run loop."""
     hop = rig.network.gateway_hop
     if hop and not (zenoh and bus_url is None):  # before anything is written or started
         raise ValueError(
@@ -227,7 +291,7 @@ def run_demo(
         )
         sup = Supervisor(sup_bus, rig)
         if not own_broker:  # no broker to log the bus: the supervisor logs every frame
-            writer = can.CanutilsLogWriter(run / "bus.log", channel=url)
+            writer = BusLog(run / "bus.log", channel=url, who="canflock demo")
             sup.writer = writer
         if zenoh:
             zargs = ["--rig", tag, "--connect", endpoint]
@@ -254,9 +318,9 @@ def run_demo(
             for i in range(1, rig.scenario.n + 1)
         ]
         for name, node_id, argv in spec:
-            log = (logs / f"{name}.log").open("wb")
+            log = (logs / f"{name}.log").open("ab")
             proc = subprocess.Popen([*CLI, *argv], stdout=log, stderr=subprocess.STDOUT)
-            children.append(Child(name, node_id, proc, log))
+            children.append(Child(name, node_id, proc, log, argv))
         pids = {c.name: c.proc.pid for c in children}
         pids |= {name: proc.pid for name, (proc, _) in services.procs.items()}
         (run / "pids.json").write_text(json.dumps({"bus": url, "rig": tag, **pids}, indent=1))
@@ -275,13 +339,18 @@ def run_demo(
         if zenoh and not _zenoh_ready(services, tag, hop=hop):
             result.missed_start += [n for n in _services(hop) if not _zenoh_ready(services, tag, n)]
         if result.missed_start:
-            return _finish(result, sup, children, services, writer, rig, run, 0.0)
+            return _finish(result, sup, children, services, writer, rig, run, 0.0, screenshot)
         sup.command(Command.START)
         t_start = time.monotonic()
         (run / "started").write_text(f"{bus_clock(sup_bus):.6f}\n")
+        ctx = RunContext(sup, children, services, run, rig, tag, url, logs, t_start)
+        if hooks is not None:
+            hooks.started(ctx)
         while time.monotonic() - t_start < duration and not (stop_flag and stop_flag()):
             _listen(sup, writer, children)
             sup.heartbeat(bus_clock(sup_bus), NmtState.OPERATIONAL, 0)
+            if hooks is not None:
+                hooks.tick(ctx)
             if all(c.exit_code is not None for c in children):
                 break
             if status:
@@ -289,7 +358,9 @@ def run_demo(
             time.sleep(0.02)
         ran = time.monotonic() - t_start
         sup.command(Command.STOP)
-        return _finish(result, sup, children, services, writer, rig, run, ran)
+        if hooks is not None:
+            hooks.stopping(ctx)
+        return _finish(result, sup, children, services, writer, rig, run, ran, screenshot)
     finally:
         for c in children:
             if c.proc.poll() is None:
@@ -382,6 +453,7 @@ def _finish(
     rig: Rig,
     run: Path,
     ran: float,
+    screenshot: bool = True,
 ) -> DemoResult:
     """Stop everything in order and summarize."""
     for c in children:
@@ -405,10 +477,11 @@ def _finish(
         sup.bus.shutdown()
     if writer is not None:
         writer.stop()
-    # the recorder flushes first; the gateways before the brokers they are joined to
+    # the bridge before the recorder (which gets the bridge's last samples); the gateways
+    # before the brokers they are joined to
     for name in (
-        "recorder",
         "bridge",
+        "recorder",
         "gateway-a",
         "gateway-b",
         "broker",
@@ -418,7 +491,7 @@ def _finish(
         code = services.stop(name, timeout=20.0)
         if code not in (None, 0) and name not in result.dead:
             result.dead[name] = f"exited with code {code}"
-    if (run / "demo.rrd").exists():
+    if screenshot and (run / "demo.rrd").exists():
         from canflock.nodes.commands.snapshot import SnapshotError, snapshot
 
         try:
@@ -429,7 +502,16 @@ def _finish(
     if summary is not None:
         summary["emcy"] = result.emcy
         summary["missed_start"] = result.missed_start
-        (run / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+        try:
+            atomic.write_text(run / "summary.json", json.dumps(summary, indent=1, default=str))
+        except OSError as exc:
+            result.warnings.append(f"cannot write summary.json: {exc.strerror or exc}")
+    if atomic.disk_full(run):
+        missing = [c.name for c in children if not (run / "nodes" / f"{c.name}.json").exists()]
+        result.warnings.append(
+            f"the disk under {run} is full: files may be missing"
+            + (f" (no statistics from {', '.join(missing)})" if missing else "")
+        )
     result.summary = summary
     result.exit_code = 1 if result.dead or result.missed_start else 0
     return result

@@ -70,7 +70,22 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     analyze.set_defaults(func=_analyze)
 
 
+#: the option of ``bus serve`` behind each key a BusConfigError names
+OPTION_OF = {"data_bitrate": "data-bitrate", "error_rate": "error-rate"}
+
+
 def _bus_config(args: argparse.Namespace) -> Any:
+    """The scenario's (or the default) bus with the options applied, or UsageError."""
+    from canflock.nodes.commands.common import UsageError
+    from canflock.sim_bus.config import BusConfigError
+
+    try:
+        return _apply_options(args)
+    except BusConfigError as exc:
+        raise UsageError(f"--{OPTION_OF.get(exc.key, exc.key)}: {exc.reason}") from None
+
+
+def _apply_options(args: argparse.Namespace) -> Any:
     import dataclasses
 
     from canflock.nodes.commands.common import load_rig_or_default
@@ -96,24 +111,32 @@ def _bus_config(args: argparse.Namespace) -> Any:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    import can
 
-    from canflock.nodes.commands.common import UsageError, fail_usage
+    from canflock.nodes import atomic
+    from canflock.nodes.buslog import BusLog
+    from canflock.nodes.commands.common import UsageError, check_output_file, fail_usage
     from canflock.sim_bus.broker import Broker
     from canflock.sim_bus.url import BusUrlError, simbus_socket_path
 
     try:
+        if args.duration is not None and not args.duration > 0:
+            raise UsageError(f"--duration: must be > 0 (got {args.duration})")
+        if args.delay_us is not None and not args.delay_us >= 0:
+            raise UsageError(f"--delay-us: must be >= 0 (got {args.delay_us})")
+        for option, path in (("--log", args.log), ("--stats-out", args.stats_out)):
+            if path is not None:
+                check_output_file(path, option)
         config = _bus_config(args)
         path = simbus_socket_path(args.name)
     except UsageError as exc:
         return fail_usage(exc)
-    except (ValueError, BusUrlError) as exc:
+    except BusUrlError as exc:
         return fail_usage(UsageError(str(exc)))
     writer = None
     if args.log is not None:
         try:
             args.log.parent.mkdir(parents=True, exist_ok=True)
-            writer = can.CanutilsLogWriter(args.log, channel="simbus")
+            writer = BusLog(args.log, channel="simbus", who="canflock bus serve")
         except OSError as exc:
             return fail_usage(UsageError(f"cannot write the log {args.log}: {exc}"))
     try:
@@ -141,13 +164,14 @@ def _serve(args: argparse.Namespace) -> int:
         broker.serve(lambda: stopping["flag"] or time.monotonic() >= end)
     finally:
         snapshot = broker.control({"op": "stats"})
-        broker.close()
         if writer:
             writer.stop()
+            snapshot["log"] = writer.stats()
+        broker.close()
         if args.stats_out is not None:
             try:
                 args.stats_out.parent.mkdir(parents=True, exist_ok=True)
-                args.stats_out.write_text(json.dumps(snapshot, indent=1, default=str))
+                atomic.write_text(args.stats_out, json.dumps(snapshot, indent=1, default=str))
             except OSError as exc:
                 print(f"canflock bus serve: cannot write {args.stats_out}: {exc}", file=sys.stderr)
     if not args.quiet:
@@ -163,10 +187,12 @@ def _stats(args: argparse.Namespace) -> int:
     import can
 
     from canflock.sim_bus.client import SimBus
+    from canflock.sim_bus.url import BusUrlError, simbus_socket_path
 
     try:
+        simbus_socket_path(args.name)  # a bad name before SimBus half-opens
         bus = SimBus(channel=args.name, name="canflock-bus-stats", connect_timeout=0.5)
-    except can.CanInitializationError as exc:
+    except (can.CanInitializationError, BusUrlError) as exc:
         print(f"canflock: {exc}", file=sys.stderr)
         return 2
     try:
@@ -199,12 +225,17 @@ def _analyze(args: argparse.Namespace) -> int:
 
     from canflock.nodes.commands.common import UsageError, fail_usage, load_rig
     from canflock.sim_bus.analysis import analyze
+    from canflock.sim_bus.config import BusConfigError
 
     try:
         rig = load_rig(args)
+        bus = (
+            rig.bus if args.bitrate is None else dataclasses.replace(rig.bus, bitrate=args.bitrate)
+        )
     except UsageError as exc:
         return fail_usage(exc)
-    bus = rig.bus if args.bitrate is None else dataclasses.replace(rig.bus, bitrate=args.bitrate)
+    except BusConfigError as exc:
+        return fail_usage(UsageError(f"--bitrate: {exc.reason}"))
     result = analyze(
         rig.frame_set(),
         bus.bitrate,
