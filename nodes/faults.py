@@ -41,8 +41,11 @@ POLL_S = 0.02  # the demo's run loop
 ZENOH_LEASE_S = 10.0  # zenoh's default lease: how long a silent (not closed) peer may hang
 PRESENCE_QUERY_S = 0.2  # how long a presence query may take
 PRESENCE_POLL_S = 0.25  # look at the presence tokens at least this often
+MONITOR_S = 0.05  # bus faults: the broker's statistics (error frames, node states) this often
+SCHED_SLACK_S = 0.05  # bounds seen by the supervisor's loop allow this much lateness
 INJECT_S = 1.5  # after the start command
 DURATION_S = 4.5
+OUTAGE_S = 0.8  # a frozen node's or a bus-off's length: well past the heartbeat loss time
 BABBLER = {"arbitration_id": 0, "share": 1.0, "name": "babbler"}  # the highest priority, always
 
 
@@ -81,7 +84,7 @@ class Fault:
 
 def campaign(n: int) -> tuple[Fault, ...]:
     """Every fault of the campaign for a rig of ``n`` followers."""
-    t0, back = INJECT_S, INJECT_S + 0.5
+    t0, back = INJECT_S, INJECT_S + OUTAGE_S
     motors = [f"motor-{i}" for i in range(1, n + 1)]
     refs = tuple(f"reference timeout:{m}" for m in motors)
     resumed = tuple(f"EMCY resumed:{m}" for m in motors)
@@ -133,7 +136,7 @@ def campaign(n: int) -> tuple[Fault, ...]:
         ),
         Fault(
             "leader-return",
-            "leader frozen 0.5 s (SIGSTOP), resumed",
+            f"leader frozen {OUTAGE_S:g} s (SIGSTOP), resumed",
             (Step(t0, "stop", "leader"), Step(back, "cont", "leader")),
             ("heartbeat lost:leader", *refs, "heartbeat back:leader", *resumed),
             "all_recover",
@@ -141,7 +144,7 @@ def campaign(n: int) -> tuple[Fault, ...]:
         ),
         Fault(
             "freeze-motor-1",
-            "motor-1 frozen 0.5 s (SIGSTOP), resumed",
+            f"motor-1 frozen {OUTAGE_S:g} s (SIGSTOP), resumed",
             (Step(t0, "stop", "motor-1"), Step(back, "cont", "motor-1")),
             ("heartbeat lost:motor-1", "heartbeat back:motor-1"),
             "all_recover",
@@ -161,24 +164,24 @@ def campaign(n: int) -> tuple[Fault, ...]:
                 Step(t0, "bus_faults", arg={"error_rate": 0.3, "seed": 1}),
                 Step(t0 + 0.3, "bus_faults", arg={}),
             ),
-            ("bus errors",),
+            ("error frames",),
             "all_recover",
         ),
         Fault(
             "babbling",
-            "bus: a babbling node at id 0x000 for 0.4 s",
+            "bus: a babbling node at id 0x000 for 0.6 s",
             (
                 Step(t0, "bus_faults", arg={"interference": [BABBLER]}),
-                Step(t0 + 0.4, "bus_faults", arg={}),
+                Step(t0 + 0.6, "bus_faults", arg={}),
             ),
             ("heartbeat lost:leader", *refs),
             "all_recover",
         ),
         Fault(
             "bus-off-motor-1",
-            "bus-off of motor-1, rejoins after 0.5 s",
-            (Step(t0, "bus_off", "motor-1", 0.5), Step(back, "none")),
-            ("heartbeat lost:motor-1", "heartbeat back:motor-1"),
+            f"bus-off of motor-1, rejoins after {OUTAGE_S:g} s",
+            (Step(t0, "bus_off", "motor-1", OUTAGE_S), Step(back, "none")),
+            ("bus off:motor-1", "heartbeat lost:motor-1", "heartbeat back:motor-1"),
             "all_recover",
             "motor-1",
         ),
@@ -198,6 +201,7 @@ def campaign(n: int) -> tuple[Fault, ...]:
             ("presence lost:bridge", "presence back:bridge"),
             "rig_runs_zenoh_gap",
             "bridge",
+            duration_s=DURATION_S + 3.0,  # a new bridge takes ~2 s to start
         ),
         Fault(
             "disk-full",
@@ -248,6 +252,10 @@ class Watch:
         self._present: set[str] | None = None
         self._next_presence = 0.0
         self._fill = fill
+        self._monitor = any(st.action.startswith("bus_") for st in fault.steps)
+        self._next_monitor = 0.0
+        self._error_frames: int | None = None
+        self._states: dict[str, str] = {}
 
     def _event(self, t: float, kind: str) -> None:
         with self._lock:
@@ -277,6 +285,9 @@ class Watch:
             self._play(ctx, self._steps.pop(0), now)
         self._heartbeats(ctx, now)
         self._presence(ctx, now)
+        if self._monitor and now >= self._next_monitor:
+            self._next_monitor = now + MONITOR_S
+            self._bus_monitor(ctx, now)
         sup = ctx.sup
         for e in sup.emergencies[self._emcy_seen :]:
             name = "leader" if e["node"] == 0 else f"motor-{e['node']}"
@@ -312,6 +323,24 @@ class Watch:
         except Exception:
             return None
 
+    def _bus_monitor(self, ctx: RunContext, now: float) -> None:
+        """The segment's own counters, as a bus analyser sees them: error frames, and each
+        node's fault-confinement state (error passive, bus-off)."""
+        try:
+            bus = ctx.sup.bus.control({"op": "stats"})["bus"]  # type: ignore[attr-defined]
+        except Exception:
+            return
+        errors = int(bus.get("error_frames", 0))
+        if self._error_frames is not None and errors > self._error_frames:
+            self._event(now, "error frames")
+        self._error_frames = errors
+        for key, node in bus.get("nodes", {}).items():
+            name = key.split(":", 1)[-1]
+            state = str(node.get("state"))
+            if state != self._states.get(name, "error_active"):
+                self._event(now, f"{state.replace('_', ' ')}:{name}")
+            self._states[name] = state
+
     def _presence(self, ctx: RunContext, now: float) -> None:
         """Who lost or regained presence since the last look (on an event, or every
         PRESENCE_POLL_S in case one was missed)."""
@@ -345,14 +374,16 @@ class Watch:
                 self._event(seen[0], f"heartbeat back:{c.name}")
 
     def _play(self, ctx: RunContext, step: Step, now: float) -> None:
-        if self.obs.injected_at is None:
-            self.obs.injected_at = now
-        elif step is self.fault.steps[-1]:
-            self.obs.restored_at = now
         try:
             self._act(ctx, step)
         except Exception as exc:  # the campaign reports it; the run goes on
             self.obs.notes.append(f"{step.action} {step.target}: {type(exc).__name__}: {exc}")
+        if step.action.startswith("bus_"):  # in force once the broker has answered
+            now = ctx.now()
+        if self.obs.injected_at is None:
+            self.obs.injected_at = now
+        elif step is self.fault.steps[-1]:
+            self.obs.restored_at = now
 
     def _act(self, ctx: RunContext, step: Step) -> None:
         sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}

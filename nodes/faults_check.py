@@ -20,7 +20,14 @@ from typing import Any
 import can
 import numpy as np
 
-from canflock.nodes.faults import LOSS_PERIODS, POLL_S, ZENOH_LEASE_S, FaultRun
+from canflock.nodes.faults import (
+    LOSS_PERIODS,
+    MONITOR_S,
+    POLL_S,
+    SCHED_SLACK_S,
+    ZENOH_LEASE_S,
+    FaultRun,
+)
 from canflock.nodes.rig import Rig
 from canflock.protocol.ids import MotorStatus
 
@@ -73,11 +80,12 @@ def bound_s(kind: str, rig: Rig) -> float:
     ref = 1.0 / rig.reference_hz
     dt = rig.scenario.dt
     what = kind.split(":", 1)[0]
+    seen = POLL_S + SCHED_SLACK_S  # the supervisor's next pass, late by up to the slack
     return {
         # the last heartbeat left up to one period before the fault; then LOSS_PERIODS of
         # silence; then the supervisor's next pass
-        "heartbeat lost": LOSS_PERIODS * hb + POLL_S,
-        "heartbeat back": hb + POLL_S,
+        "heartbeat lost": LOSS_PERIODS * hb + seen,
+        "heartbeat back": hb + seen,
         # the last reference up to one reference period before the fault, extrapolation, the
         # follower's next tick
         "reference timeout": ref + rig.network.extrapolate_s + dt,
@@ -85,8 +93,9 @@ def bound_s(kind: str, rig: Rig) -> float:
         "EMCY resumed": ref + dt + 0.001,
         "presence lost": ZENOH_LEASE_S,  # a closed link is seen at once; a hung peer by lease
         "presence back": ZENOH_LEASE_S,
-        "bus lost": 2 * POLL_S,
-        "bus errors": 2 * POLL_S,
+        "bus lost": seen,  # the next receive after the socket closed
+        "error frames": MONITOR_S + seen,  # the next look at the segment's counters
+        "bus off": MONITOR_S + seen,
     }[what]
 
 
@@ -313,6 +322,10 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
     zenoh_lost = samples_lost(run, rec)
     if zenoh_lost is not None:
         parts.append(f"recorder missed {zenoh_lost} samples")
+    if rec is not None and rec["restarts"]:
+        parts.append(f"the recorder saw the bridge restart ({rec['restarts']} keys)")
+    if bus_frames is None and logged:
+        parts.append(f"bus.log {logged} frames, to the fault")
     if bus_frames is not None and f.outcome != "disk_full":
         parts.append(f"bus.log {logged}/{bus_frames - bus['bus']['lost_frames']}")
     row.data_lost = "; ".join(parts)

@@ -157,6 +157,32 @@ def test_the_heartbeat_consumer_declares_loss_after_its_periods_and_sees_the_ret
     assert len(w.obs.events) == 5  # each once
 
 
+def test_the_bus_monitor_sees_error_frames_and_node_states_once_each() -> None:
+    fault = Fault("f", "f", (Step(0.5, "bus_faults", arg={"error_rate": 0.3}),), (), "all_recover")
+    w, ctx = Watch(fault), FakeCtx()
+    script = [(0, "error_active")] * 3 + [(5, "error_active"), (9, "error_passive")]
+    script += [(20, "bus_off"), (20, "bus_off"), (21, "error_active")]
+    requests: list[dict[str, Any]] = []
+
+    def control(request: dict[str, Any]) -> dict[str, Any]:
+        requests.append(request)
+        if request["op"] == "faults":
+            return {"op": "faults", "ok": True}
+        errors, state = script[min(len(script) - 1, sum(r["op"] == "stats" for r in requests) - 1)]
+        return {"bus": {"error_frames": errors, "nodes": {"2:leader": {"state": state}}}}
+
+    ctx.sup.bus.control = control
+    w.started(ctx)  # type: ignore[arg-type]
+    t0 = ctx.t
+    for k in range(60):
+        ctx.t = t0 + k * 0.02
+        w.tick(ctx)  # type: ignore[arg-type]
+    assert {"op": "faults", "faults": {"error_rate": 0.3}} in requests
+    kinds = [k for _, k in w.obs.events]
+    assert kinds == ["error frames", "error frames", "error passive:leader", "error frames",
+                     "bus off:leader", "error frames", "error active:leader"]  # fmt: skip
+
+
 def test_reference_gaps_split_inside_and_outside_the_fault_across_the_counter_wrap() -> None:
     counters = np.array([250, 251, 252, 255, 0, 1, 10, 11, 12, 14], dtype=float)
     ts = np.arange(counters.size, dtype=float)
