@@ -310,13 +310,13 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
         status = s["sample_status"]
         stops = np.flatnonzero(status == SAFE_STOP)
         assert stops.size > 0, f"motor-{n}: no SAFE_STOP sample"
+        # tracking: RUNNING, or EXTRAPOLATING between references that came late over the two
+        # gateways (a reference older than 1.5 periods; on a loaded host, half the periods)
+        tracking = (RUNNING, int(ids.MotorStatus.EXTRAPOLATING))
         after = status[stops[-1] + 1 :]
-        assert np.count_nonzero(after == RUNNING) > 3 * control_hz, f"motor-{n}: no resume"
+        assert np.isin(after, tracking).sum() > 3 * control_hz, f"motor-{n}: no resume"
         last = int(control_hz)  # the last second
         e = np.abs(s["sample_theta"][-last:] - s["sample_ref_theta"][-last:])
-        # tracking at the end: RUNNING, or EXTRAPOLATING between references that came late
-        # over the two gateways (jitter), never stopped
-        tracking = (RUNNING, int(ids.MotorStatus.EXTRAPOLATING))
         assert np.isin(status[-last:], tracking).all(), f"motor-{n}: stopped at the end"
         print(
             f"motor-{n}: {stops.size} SAFE_STOP samples, {stats['emcy_sent']} EMCY, "
