@@ -283,6 +283,7 @@ class Watch:
         elapsed = now - self.obs.started_at
         while self._steps and elapsed >= self._steps[0].at_s:
             self._play(ctx, self._steps.pop(0), now)
+            now = ctx.now()  # what is seen from here on is seen after the fault
         self._heartbeats(ctx, now)
         self._presence(ctx, now)
         if self._monitor and now >= self._next_monitor:

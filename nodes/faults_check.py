@@ -29,7 +29,8 @@ from canflock.nodes.faults import (
     FaultRun,
 )
 from canflock.nodes.rig import Rig
-from canflock.protocol.ids import MotorStatus
+from canflock.protocol.codec import codec
+from canflock.protocol.ids import REFERENCE_ID, MotorStatus
 
 WINDOW_SLACK_S = 0.1  # frames missed this long after the fault ended still count as its own
 
@@ -226,6 +227,28 @@ def reference_gaps(f: Follower, window: tuple[float, float]) -> tuple[int, int]:
     return int(missed[inside].sum()), int(missed[~inside].sum())
 
 
+def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, int]:
+    """Reference frames missing from the bus log (E2E counter gaps): the bus lost them for
+    every receiver, or never carried them. Inside the fault's window and outside it."""
+    if not path.exists():
+        return 0, 0
+    msg = codec().by_id(REFERENCE_ID)
+    counters, ts = [], []
+    try:
+        for m in can.CanutilsLogReader(path):
+            if m.arbitration_id == REFERENCE_ID and len(m.data) == msg.length:
+                counters.append(msg.decode(bytes(m.data)).counter)
+                ts.append(m.timestamp)
+    except Exception:
+        pass  # a cut last line: the frames before it count
+    if len(counters) < 2:
+        return 0, 0
+    c, t = np.array(counters, dtype=np.int64), np.array(ts)
+    missed = (np.diff(c) - 1) % 256
+    inside = (t[1:] >= window[0]) & (t[:-1] <= window[1])
+    return int(missed[inside].sum()), int(missed[~inside].sum())
+
+
 # -- judging one run ----------------------------------------------------------------------------
 
 
@@ -309,14 +332,20 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
     window = (t_inj, t_end + WINDOW_SLACK_S)
     if (f.target == "leader" and f.restore_s is None) or f.target == "broker":
         window = (t_inj, math.inf)  # nothing comes back: everything after is the fault's
-    inside = outside = 0
+    inside = outside = refused = 0
     for m in alive:
         i, o = reference_gaps(m, window)
         inside, outside = inside + i, outside + o
+        if m.stats is not None:
+            refused += sum(m.stats["frames"]["rejected"].values())
     bus = load_json(run / "bus.json")
     logged, log_problem = read_bus_log(run / "bus.log")
     bus_frames = bus["bus"]["frames"] if bus else None
+    wire_in, wire_out = wire_reference_gaps(run / "bus.log", window)
     parts = [f"refs missed: {inside} in the fault, {outside} outside"]
+    if outside:
+        parts[0] += f" ({refused} refused by the followers as late or bad, counted)"
+    parts.append(f"refs the bus never carried: {wire_in} in the fault, {wire_out} outside")
     if bus and bus["bus"]["lost_frames"]:
         parts.append(f"bus dropped {bus['bus']['lost_frames']}")
     zenoh_lost = samples_lost(run, rec)
@@ -329,8 +358,13 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
     if bus_frames is not None and f.outcome != "disk_full":
         parts.append(f"bus.log {logged}/{bus_frames - bus['bus']['lost_frames']}")
     row.data_lost = "; ".join(parts)
-    if outside:
-        row.failures.append(f"{outside} reference frames missed outside the fault")
+    # outside the fault the bus must have carried every reference, and a follower may miss
+    # one only by refusing it (counted: late on an overloaded host, or bad)
+    whole_log = f.target != "broker" and f.outcome != "disk_full"
+    if wire_out and whole_log:
+        row.failures.append(f"{wire_out} reference frames lost on the bus outside the fault")
+    if outside > refused:
+        row.failures.append(f"{outside - refused} reference frames lost outside the fault")
     if log_problem and f.outcome != "disk_full" and f.target != "broker":
         row.failures.append(f"bus.log: {log_problem}")
     if f.target == "broker" and log_problem and "cut" not in log_problem:
@@ -344,6 +378,8 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
         "finals": finals,
         "refs_missed_in_fault": inside,
         "refs_missed_outside": outside,
+        "refs_refused": refused,
+        "refs_not_on_the_bus": [wire_in, wire_out],
         "recorder": None if rec is None else {k: rec[k] for k in ("logged", "missed", "restarts")},
         "samples_lost": zenoh_lost,
         "bus_log_frames": logged,

@@ -21,6 +21,7 @@ import zenoh
 
 Mode = Literal["client", "peer", "router"]
 ENV = "ZENOH_CONFIG"
+RETRY = '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}'
 
 
 class ZenohSetupError(Exception):
@@ -74,6 +75,9 @@ def config(
         # a client whose router is not up yet keeps trying instead of failing at once
         c.insert_json5("connect/timeout_ms", "-1")
         c.insert_json5("connect/exit_on_failure", "false")
+        # and, once it lost its router, tries again every 0.25-1 s (zenoh: 1-4 s), so a rig
+        # whose router restarts is whole again within about a second of its return
+        c.insert_json5("connect/retry", RETRY)
     return c
 
 
