@@ -91,7 +91,9 @@ def bound_s(kind: str, rig: Rig) -> float:
         # follower's next tick
         "reference timeout": ref + rig.network.extrapolate_s + dt,
         "EMCY safe stop": ref + rig.network.extrapolate_s + dt + 0.001,
-        "EMCY resumed": ref + dt + 0.001,
+        # from SIGCONT / the fault's end: the sender is scheduled again, then the next
+        # reference and the follower's next tick
+        "EMCY resumed": ref + dt + 0.001 + SCHED_SLACK_S,
         "presence lost": ZENOH_LEASE_S,  # a closed link is seen at once; a hung peer by lease
         "presence back": ZENOH_LEASE_S,
         "bus lost": seen,  # the next receive after the socket closed
