@@ -29,11 +29,18 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key (repeatable)")  # fmt: skip
     p.add_argument("--motors", type=int, default=2, help="followers in the rig (default: 2)")
+    p.add_argument("--rate", type=float, default=RATE_HZ, metavar="HZ",
+                   help=f"control and reference rate (default: {RATE_HZ:g} Hz, half the demo's: "
+                   "a shared 2-core host keeps real time; no fault depends on it)")  # fmt: skip
     p.add_argument("--only", action="append", metavar="FAULT",
                    help="run only this fault (repeatable; see --list)")  # fmt: skip
     p.add_argument("--list", action="store_true", help="list the faults and exit")
     p.add_argument("--out", type=Path, help="campaign folder (default: runs/faults-<timestamp>)")
     p.set_defaults(func=_run)
+
+
+RATE_HZ = 500.0
+OVERLOAD = 0.25  # a run in which a node overran this share of its periods did not keep real time
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -44,9 +51,11 @@ def _run(args: argparse.Namespace) -> int:
     try:
         if not 1 <= args.motors <= 8:
             raise UsageError(f"--motors: 1..8 followers (got {args.motors})")
+        if not 50 <= args.rate <= 2000:
+            raise UsageError(f"--rate: 50..2000 Hz (got {args.rate:g})")
         label, data = scenario_file.load_raw(args.scenario)
-        if args.overrides:
-            data = scenario_file.apply_overrides(data, args.overrides)
+        overrides = [f"rates.control_hz={args.rate:g}", *args.overrides]
+        data = scenario_file.apply_overrides(data, overrides)
         data = scenario_file.scale_followers(data, args.motors)
         rig = scenario_file.rig_from_dict(data, label)
         if rig.network.gateway_hop:
@@ -80,6 +89,19 @@ def _run(args: argparse.Namespace) -> int:
     return campaign_main(faults, rig, data, out)
 
 
+def overload(run: Path) -> str | None:
+    """Which node of a run did not keep real time (overran > OVERLOAD of its periods)."""
+    worst = None
+    for p in sorted((run / "nodes").glob("*.json")):
+        try:
+            share = json.loads(p.read_text()).get("loop", {}).get("overrun_share") or 0.0
+        except (ValueError, OSError, AttributeError):
+            continue
+        if share > OVERLOAD and (worst is None or share > worst[1]):
+            worst = (p.stem, share)
+    return None if worst is None else f"{worst[0]} overran {100 * worst[1]:.0f} % of its periods"
+
+
 def campaign_main(faults: list, rig: object, data: dict, out: Path) -> int:  # type: ignore[type-arg]
     from canflock.nodes.faults import run_fault
     from canflock.nodes.faults_check import judge, table_markdown
@@ -93,6 +115,12 @@ def campaign_main(faults: list, rig: object, data: dict, out: Path) -> int:  # t
         t0 = time.monotonic()
         fr = run_fault(fault, rig, data, out)
         row = judge(fr, rig)
+        busy = overload(fr.run)
+        if not row.ok and busy is not None:  # the host, not the rig, may have failed it: once more
+            print(f"      failed on an overloaded host ({busy}): once more", file=sys.stderr)
+            fr = run_fault(fault, rig, data, out)
+            row = judge(fr, rig)
+            row.figures["rerun"] = f"the first run failed on an overloaded host ({busy})"
         rows.append(row)
         verdict = "ok" if row.ok else "FAILED: " + "; ".join(row.failures)
         dets = ", ".join(
