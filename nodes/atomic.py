@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -39,6 +40,12 @@ def write_text(path: Path, text: str) -> None:
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """``np.savez_compressed`` of ``arrays`` to ``path``, atomically."""
     write_with(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]
+
+
+def say(text: str) -> None:
+    """One line on stderr, which may itself be a log on the same full disk: never raises."""
+    with contextlib.suppress(OSError):
+        print(text, file=sys.stderr, flush=True)
 
 
 def disk_full(path: Path, reserve_bytes: int = 64 * 1024) -> bool:

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import contextlib
 import os
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
+
+from canflock.nodes import atomic
 
 BUFFER_BYTES = 1 << 20
 
@@ -45,6 +46,7 @@ class BusLog(can.Listener):
             self._fh, channel=channel
         )
         self._good = 0  # bytes known to be on disk (a line boundary)
+        self._good_lines = 0  # the frames in them
         self._next_flush = clock() + flush_s
         self.logged = 0
         self.not_logged = 0
@@ -70,15 +72,15 @@ class BusLog(can.Listener):
         try:
             self._fh.flush()
             self._good = os.lseek(self._fh.fileno(), 0, os.SEEK_CUR)
+            self._good_lines = self.logged
         except OSError as exc:
             self._fail(exc)
         self._next_flush = self.clock() + self.flush_s
 
     def _fail(self, exc: OSError) -> None:
-        lines_lost = self.logged - self._lines_on_disk()
         self.error = f"{exc.strerror or exc}"
-        self.not_logged += max(0, lines_lost)
-        self.logged -= max(0, lines_lost)
+        self.not_logged += self.logged - self._good_lines
+        self.logged = self._good_lines
         fd = self._fh.fileno()
         with contextlib.suppress(OSError):
             os.ftruncate(fd, self._good)  # back to the last complete line on disk
@@ -87,18 +89,10 @@ class BusLog(can.Listener):
         with contextlib.suppress(Exception):
             self._fh.close()
         self._writer = None
-        with contextlib.suppress(OSError):  # stderr may be a log on the same full disk
-            print(
-                f"{self.who}: bus log {self.path} stopped after {self.logged} frames: "
-                f"{self.error}; the bus runs on, frames from here are counted, not logged",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    def _lines_on_disk(self) -> int:
-        with contextlib.suppress(OSError), self.path.open("rb") as fh:
-            return fh.read(self._good).count(b"\n")
-        return 0
+        atomic.say(
+            f"{self.who}: bus log {self.path} stopped after {self.logged} frames: "
+            f"{self.error}; the bus runs on, frames from here are counted, not logged"
+        )
 
     def stop(self) -> None:
         if self._writer is None:

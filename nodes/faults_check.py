@@ -128,12 +128,11 @@ def read_bus_log(path: Path) -> tuple[int, str | None]:
     """Frames in a candump log and the first problem (None: every line is a frame)."""
     if not path.exists():
         return 0, "no bus.log"
-    lines = path.read_bytes().split(b"\n")
+    data = path.read_bytes()
+    lines = data.split(b"\n")
     if lines and lines[-1] == b"":
         lines.pop()
-    problem = None
-    if path.read_bytes()[-1:] not in (b"\n", b""):
-        problem = "the last line is cut"
+    problem = "the last line is cut" if data[-1:] not in (b"\n", b"") else None
     n = 0
     try:
         for _ in can.CanutilsLogReader(path):
@@ -221,11 +220,16 @@ def reference_gaps(f: Follower, window: tuple[float, float]) -> tuple[int, int]:
     fault's window and outside it."""
     if f.arrays is None or f.arrays["rx_counter"].size < 2:
         return 0, 0
-    c = f.arrays["rx_counter"].astype(np.int64)
-    ts = f.arrays["rx_rx_timestamp"]
+    return counter_gaps(f.arrays["rx_counter"], f.arrays["rx_rx_timestamp"], window)
+
+
+def counter_gaps(counters: Any, ts: Any, window: tuple[float, float]) -> tuple[int, int]:
+    """Frames missing from a sequence of 8-bit E2E counters received at times ``ts``: those
+    whose gap overlaps ``window`` and the others."""
+    c: np.ndarray = np.asarray(counters, dtype=np.int64)
     missed = (np.diff(c) - 1) % 256
-    lo, hi = window
-    inside = (ts[1:] >= lo) & (ts[:-1] <= hi)
+    t = np.asarray(ts, dtype=float)
+    inside = (t[1:] >= window[0]) & (t[:-1] <= window[1])
     return int(missed[inside].sum()), int(missed[~inside].sum())
 
 
@@ -243,12 +247,7 @@ def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, i
                 ts.append(m.timestamp)
     except Exception:
         pass  # a cut last line: the frames before it count
-    if len(counters) < 2:
-        return 0, 0
-    c, t = np.array(counters, dtype=np.int64), np.array(ts)
-    missed = (np.diff(c) - 1) % 256
-    inside = (t[1:] >= window[0]) & (t[:-1] <= window[1])
-    return int(missed[inside].sum()), int(missed[~inside].sum())
+    return counter_gaps(counters, ts, window) if len(counters) > 1 else (0, 0)
 
 
 # -- judging one run ----------------------------------------------------------------------------

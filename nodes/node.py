@@ -10,11 +10,9 @@ same node code runs in tests and in use.
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import json
 import math
-import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -85,7 +83,6 @@ class NodeBase:
         self.send_failures = 0
         self.received = 0
         self.bus_errors = 0  # receive errors: the bus went away or sent garbage
-        self.bus_error: str | None = None  # the latest, for the record
         self.done = False
         self._messages: dict[int, can.Message] = {}
 
@@ -143,9 +140,8 @@ class NodeBase:
         while True:
             try:
                 msg = self.bus.recv(0.0)
-            except can.CanError as exc:
+            except can.CanError:
                 self.bus_errors += 1
-                self.bus_error = str(exc)
                 return
             if msg is None:
                 return
@@ -195,13 +191,8 @@ def save_outputs(
     try:
         write_outputs(out_dir, name, stats, arrays)
     except OSError as exc:
-        with contextlib.suppress(OSError):  # stderr may be a log on the same full disk
-            print(
-                f"{name}: cannot write its statistics and samples to {out_dir}: "
-                f"{exc.strerror or exc}",
-                file=sys.stderr,
-                flush=True,
-            )
+        atomic.say(f"{name}: cannot write its statistics and samples to {out_dir}: "
+                   f"{exc.strerror or exc}")  # fmt: skip
         return False
     return True
 

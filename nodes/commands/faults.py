@@ -8,6 +8,11 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from canflock.nodes.faults import Fault
+    from canflock.nodes.rig import Rig
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -102,12 +107,10 @@ def overload(run: Path) -> str | None:
     return None if worst is None else f"{worst[0]} overran {100 * worst[1]:.0f} % of its periods"
 
 
-def campaign_main(faults: list, rig: object, data: dict, out: Path) -> int:  # type: ignore[type-arg]
+def campaign_main(faults: list[Fault], rig: Rig, data: dict[str, Any], out: Path) -> int:
     from canflock.nodes.faults import run_fault
     from canflock.nodes.faults_check import judge, table_markdown
-    from canflock.nodes.rig import Rig
 
-    assert isinstance(rig, Rig)
     rows = []
     hb = rig.network.heartbeat_ms / 1000.0
     for k, fault in enumerate(faults, 1):
