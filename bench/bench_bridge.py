@@ -31,13 +31,12 @@ from typing import Any
 import can
 import numpy as np
 
-from canflock.nodes import scenario_file as sf
-from canflock.nodes import zpayload
 from canflock.nodes.bridge import BridgeNode
 from canflock.nodes.zsession import free_port, loopback, open_session, rig_key
-from canflock.protocol import ids
+from canflock.protocol import ids, telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import E2EReceiver, E2ESender
+from canflock.rig import scenario_file as sf
 
 TARGET_FPS = 20_000.0
 SATURATED_FPS = 7_400.0
@@ -155,7 +154,7 @@ def subscriber(endpoint: str, out: str) -> None:
 
     def on_rig(sample: Any) -> None:
         now = time.time()
-        p = zpayload.decode(sample.payload.to_bytes())
+        p = telemetry.decode(sample.payload.to_bytes())
         if p.bus_time != last_tick["t"]:  # a new tick: its first sample
             if last_tick["t"] is not None:
                 lat["bridge_last"].append(last_tick["last"])

@@ -63,7 +63,7 @@ def start_broker(name: str, env: dict[str, str], bitrate: int) -> subprocess.Pop
         [
             PY,
             "-m",
-            "canflock.nodes.cli",
+            "canflock.cli",
             "bus",
             "serve",
             name,

@@ -48,7 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_broker import start_broker  # a sibling script, not a package
 from bench_codec import fuzz_frames
 
-from canflock.nodes import gateway, zpayload
+from canflock.nodes import gateway
+from canflock.protocol import telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import Accepted, E2EReceiver, E2ESender
 from canflock.sim_bus import wire
@@ -224,16 +225,16 @@ def e2e(n: int, seed: int) -> Tally:
 
 def zpayloads(rng: random.Random, n: int) -> list[bytes]:
     out = []
-    kinds = list(zpayload.Kind)
+    kinds = list(telemetry.Kind)
     for _ in range(n):
         rows, cols = rng.randint(0, 5), rng.randint(0, 6)
         a = np.array([rng.uniform(-10, 10) for _ in range(rows * cols)]).reshape(rows, cols)
         t = rng.choice([rng.uniform(0, 2e9), math.nan, math.inf]) if rng.random() < 0.1 else 1e9
-        out.append(zpayload.encode(rng.choice(kinds), rng.getrandbits(32), t, a))
+        out.append(telemetry.encode(rng.choice(kinds), rng.getrandbits(32), t, a))
     return out
 
 
-def check_zpayload(p: zpayload.Payload) -> None:
+def check_zpayload(p: telemetry.Payload) -> None:
     if not (math.isfinite(p.bus_time) and np.isfinite(p.array).all()):
         raise ValueError("non-finite data")
 
@@ -311,7 +312,7 @@ def decoders(total: int, seed: int) -> list[Tally]:
     n_other = (total - n_e2e) // 3
     out = [e2e(n_e2e, seed)]
     cases: Iterable[tuple[str, Callable[[bytes], Any], type[Exception], list[bytes], Any, int]] = (
-        ("zpayload.decode", zpayload.decode, zpayload.PayloadError, zpayloads(rng, 2000), check_zpayload, 300),
+        ("telemetry.decode", telemetry.decode, telemetry.PayloadError, zpayloads(rng, 2000), check_zpayload, 300),
         ("gateway.decode", gateway.decode, gateway.PayloadError, gateway_payloads(rng, 2000), check_gateway, 200),
         ("wire.Reader + parse", read_records, wire.WireError, wire_records(rng, 2000), None, 64),
     )  # fmt: skip

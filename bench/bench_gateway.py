@@ -38,7 +38,7 @@ import numpy as np
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.sim_bus.url import open_bus
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 RATES = (500, 1000, 2000, 3000, 4000, 6000, 8000)
 
 

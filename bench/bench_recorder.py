@@ -35,9 +35,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from canflock.nodes import zpayload
-from canflock.nodes.zpayload import Kind
 from canflock.nodes.zsession import free_port, loopback, open_session, rig_key
+from canflock.protocol import telemetry
+from canflock.protocol.telemetry import Kind
 
 RIG = "bench"
 N = 4
@@ -68,7 +68,7 @@ def bare_subscriber(endpoint: str) -> None:
     def on_sample(sample: zenoh.Sample) -> None:
         now = time.time()
         data = sample.payload.to_bytes()
-        lags.append(now - zpayload.HEADER.unpack_from(data)[5])
+        lags.append(now - telemetry.HEADER.unpack_from(data)[5])
 
     def on_ping(query: zenoh.Query) -> None:
         query.reply("bench/ping", b"\0" * 8)
@@ -90,8 +90,8 @@ class Publisher:
     """The bridge's output at ``rate`` Hz: every key of BridgeNode.step, bus/stats every 10th."""
 
     def __init__(self, session: zenoh.Session) -> None:
-        self.keys = [*(zpayload.KEYS[k] for k in Kind if k != Kind.MOTOR)]
-        self.keys += [zpayload.motor_key(i) for i in range(1, N + 1)]
+        self.keys = [*(telemetry.KEYS[k] for k in Kind if k != Kind.MOTOR)]
+        self.keys += [telemetry.motor_key(i) for i in range(1, N + 1)]
         self.pubs = {k: session.declare_publisher(rig_key(RIG, k)) for k in self.keys}
         self.seq = {k: 0 for k in self.keys}
         self.ticks = 0
@@ -106,7 +106,7 @@ class Publisher:
 
     def _put(self, key: str, kind: Kind, array: np.ndarray) -> None:
         seq = self.seq[key]
-        self.pubs[key].put(zpayload.encode(kind, seq, time.time(), array))
+        self.pubs[key].put(telemetry.encode(kind, seq, time.time(), array))
         self.seq[key] = seq + 1
         self.samples += 1
 
@@ -120,7 +120,7 @@ class Publisher:
         self._put("sync/J", Kind.COST, np.array([0.01 * self.ticks, 0.01 * self.ticks, 0.25]))
         self._put("leader/state", Kind.LEADER, np.array([th[0], 0.3]))
         for i in range(1, N + 1):
-            self._put(zpayload.motor_key(i), Kind.MOTOR, np.array([th[i], 0.3, 0.1 * i, 1e-3]))
+            self._put(telemetry.motor_key(i), Kind.MOTOR, np.array([th[i], 0.3, 0.1 * i, 1e-3]))
         if self.ticks % 10 == 0:
             self._put("bus/stats", Kind.BUS, np.array([0.3, 2000, 0, 0, 1000, *([4e-4] * N)]))
         self.ticks += 1
@@ -206,7 +206,7 @@ def run_recorder(
     cmd = [
         sys.executable,
         "-m",
-        "canflock.nodes.commands.record",
+        "canflock.cli.record",
         "--rig",
         RIG,
         "--followers",

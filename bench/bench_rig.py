@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 BARE_LOOP = r"""
 import json, sys, time
 period, seconds = 1e-3, float(sys.argv[1])

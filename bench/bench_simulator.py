@@ -24,7 +24,7 @@ from reference_loop import reference_loop
 
 from canflock.control.scenario import Initial
 from canflock.control.simulate import simulate, simulate_batch, summarize_batch
-from canflock.nodes import scenario_file
+from canflock.rig import scenario_file
 
 
 def timed(fn: Callable[[], object], repeat: int) -> list[float]:

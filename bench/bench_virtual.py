@@ -61,8 +61,8 @@ def points(n: int, duration_s: float) -> list[tuple[str, str, list[str]]]:
 def _warm() -> None:
     """Pool initializer: imports and the numba caches, before the first point."""
     from canflock.control.simulate import simulate
-    from canflock.nodes import scenario_file
-    from canflock.nodes.netsim import run_virtual
+    from canflock.rig import scenario_file
+    from canflock.studies.experiments.virtual import run_virtual
 
     rig = scenario_file.load_rig("set-a", ["scenario.duration_s=0.01"])
     run_virtual(rig)
@@ -76,7 +76,8 @@ def virtual_point(args: tuple[list[str], bool]) -> Result:
     """One point in the virtual mode, scenario file included (the whole PointResult is made
     and pickled, as the experiment runner sends it back)."""
     over, cold = args
-    from canflock.nodes import netsim, scenario_file
+    from canflock.rig import scenario_file
+    from canflock.studies.experiments import virtual as netsim
 
     if cold:
         netsim._cached_schedule.cache_clear()
@@ -93,7 +94,7 @@ def lockstep_point(args: tuple[list[str], bool]) -> Result:
     summary included."""
     over, _ = args
     from canflock.control.simulate import simulate
-    from canflock.nodes import scenario_file
+    from canflock.rig import scenario_file
 
     t0 = time.perf_counter()
     summary = simulate(scenario_file.load_rig("set-a", over).scenario).summary()
@@ -115,7 +116,8 @@ def sweep(
 def breakdown(over: list[str]) -> dict[str, float]:
     """Where one cold point spends its time (this process, median of 3)."""
     from canflock.control.netsim import simulate_network
-    from canflock.nodes import netsim, scenario_file
+    from canflock.rig import scenario_file
+    from canflock.studies.experiments import virtual as netsim
 
     rig = scenario_file.load_rig("set-a", over)
     parts: dict[str, list[float]] = {k: [] for k in ("schedule", "views", "kernel", "summary")}

@@ -6,7 +6,7 @@ state frame of each neighbour. Which frames those are depends only on the bus (i
 periodic frames, delays, losses), not on the motors, so it can be worked out before the run:
 ``NetworkViews`` holds it as plain arrays (this package knows nothing of buses and frames), and
 ``simulate_network`` runs the compiled kernel (``canflock.control.kernel.run_network``) on it.
-``canflock.nodes.netsim`` builds the views from a bus schedule.
+``canflock.studies.experiments.virtual`` builds the views from a bus schedule.
 
 Plant, control law and safe stop are the motor processes' (``canflock.nodes.motor``): the same
 compiled functions, the same order of operations.

@@ -1,7 +1,7 @@
 """A scenario: everything the control core needs to run one rig, as validated data.
 
 The same object drives the lockstep simulator (here) and, through the scenario file
-(``canflock.nodes.scenario_file``), every process of the distributed rig. Construction checks
+(``canflock.rig.scenario_file``), every process of the distributed rig. Construction checks
 everything that can be checked before a run and raises ``ParamError`` naming the key.
 """
 

@@ -29,7 +29,12 @@ print('\n'.join([*d['build-system']['requires'], *d['project']['dependencies']])
 COPY protocol/ protocol/
 COPY control/ control/
 COPY sim_bus/ sim_bus/
+COPY rig/ rig/
+COPY recording/ recording/
 COPY nodes/ nodes/
+COPY studies/ studies/
+COPY host/ host/
+COPY cli/ cli/
 RUN pip install --progress-bar off --no-deps --no-build-isolation . \
     && rm -rf /src/build /src/*.egg-info \
     && rerun analytics disable \

@@ -6,7 +6,7 @@ its own rate (default 100 Hz) computes the position matrix D (eq. 4), the graph-
 E = (A o D) 1 (eq. 5-6) for the rig's topology, the sync errors in the scenario's reading, the
 tracking errors, the running J (from the start command) and bus statistics (load, frame rates,
 rejected and lost frames, each follower's reference age at use), and publishes them under
-``canflock/<rig>/`` (layouts: ``canflock.nodes.zpayload``). It holds the liveliness token
+``canflock/<rig>/`` (layouts: ``canflock.protocol.telemetry``). It holds the liveliness token
 ``canflock/<rig>/nodes/bridge`` and answers ``canflock/<rig>/config`` with the scenario.
 """
 
@@ -25,12 +25,11 @@ import numpy as np
 
 from canflock.control.metrics import sync_errors
 from canflock.control.topology import graph_error, position_matrix
-from canflock.nodes import zpayload
-from canflock.nodes.rig import Rig
-from canflock.nodes.zpayload import Kind
-from canflock.protocol import ids
+from canflock.protocol import ids, telemetry
 from canflock.protocol.e2e import Accepted, E2EReceiver
 from canflock.protocol.ids import Command, FrameKind
+from canflock.protocol.telemetry import Kind
+from canflock.rig.rig import Rig
 from canflock.sim_bus.timing import frame_bits
 
 STATS_WINDOW_S = 1.0
@@ -93,14 +92,14 @@ class SyncState:
 
     def samples(self, now: float) -> list[tuple[str, Kind, np.ndarray]]:
         """(key, kind, array) of every payload of one output tick at ``now``: ``compute(now)``
-        under ``zpayload.KEYS``, then each follower's [theta_i, omega_i, u_i, age of its state]
-        under ``zpayload.motor_key(i)`` (age NaN until its first state). Bus stats are not
+        under ``telemetry.KEYS``, then each follower's [theta_i, omega_i, u_i, age of its state]
+        under ``telemetry.motor_key(i)`` (age NaN until its first state). Bus stats are not
         part of the sync state (``BusStats``)."""
-        out = [(zpayload.KEYS[kind], kind, array) for kind, array in self.compute(now).items()]
+        out = [(telemetry.KEYS[kind], kind, array) for kind, array in self.compute(now).items()]
         for i in range(1, self.rig.scenario.n + 1):
             age = now - self.stamp[i] if self.seen[i] else math.nan
             motor = np.array([self.theta[i], self.omega[i], self.u[i - 1], age])
-            out.append((zpayload.motor_key(i), Kind.MOTOR, motor))
+            out.append((telemetry.motor_key(i), Kind.MOTOR, motor))
         return out
 
 
@@ -207,7 +206,7 @@ class BridgeNode:
 
     def _put(self, key: str, kind: Kind, now: float, array: np.ndarray) -> None:
         seq = self.seq.get(key, 0)
-        self.publish(key, zpayload.encode(kind, seq, now, array))
+        self.publish(key, telemetry.encode(kind, seq, now, array))
         self.seq[key] = seq + 1
         self.published += 1
 
@@ -221,7 +220,7 @@ class BridgeNode:
             self._put(key, kind, now, array)
         if self.ticks % 10 == 0:
             self._put(
-                zpayload.KEYS[Kind.BUS],
+                telemetry.KEYS[Kind.BUS],
                 Kind.BUS,
                 now,
                 self.stats.vector(now, self.receiver.rejected, self.receiver.lost),
@@ -270,7 +269,7 @@ def scenario_text(source: str, overrides: list[str]) -> str:
     """The resolved scenario as TOML text (what ``canflock/<rig>/config`` answers)."""
     import tomli_w
 
-    from canflock.nodes import scenario_file
+    from canflock.rig import scenario_file
 
     _, data = scenario_file.load_raw(source)
     if overrides:
@@ -280,9 +279,10 @@ def scenario_text(source: str, overrides: list[str]) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """``canflock bridge``: run until SIGINT or SIGTERM."""
-    from canflock.nodes.commands.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.node import run_realtime, save_outputs
-    from canflock.nodes.runtime import open_node_bus, realtime_clock
+    from canflock.cli.common import UsageError, fail_usage, load_rig
+    from canflock.nodes.node import run_realtime
+    from canflock.nodes.runfolder import save_outputs
+    from canflock.nodes.shell import open_node_bus, realtime_clock
     from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
 
     try:

@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from canflock.nodes import atomic
+from canflock.nodes import runfolder
 
 BUFFER_BYTES = 1 << 20
 
@@ -89,7 +89,7 @@ class BusLog(can.Listener):
         with contextlib.suppress(Exception):
             self._fh.close()
         self._writer = None
-        atomic.say(
+        runfolder.say(
             f"{self.who}: bus log {self.path} stopped after {self.logged} frames: "
             f"{self.error}; the bus runs on, frames from here are counted, not logged"
         )

@@ -436,9 +436,9 @@ def main(args: argparse.Namespace) -> int:
     """``canflock gateway``: run until SIGINT or SIGTERM."""
     import zenoh
 
-    from canflock.nodes.commands.common import UsageError, fail_usage, load_rig_or_default
-    from canflock.nodes.node import save_outputs
-    from canflock.nodes.runtime import open_node_bus, realtime_clock
+    from canflock.cli.common import UsageError, fail_usage, load_rig_or_default
+    from canflock.nodes.runfolder import save_outputs
+    from canflock.nodes.shell import open_node_bus, realtime_clock
     from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
 
     try:

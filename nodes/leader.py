@@ -24,11 +24,12 @@ from canflock.control.plants import PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
 from canflock.control.variation import Variation
-from canflock.nodes.node import NodeBase, SampleLog, save_outputs
-from canflock.nodes.rig import Rig
+from canflock.nodes.node import NodeBase, SampleLog
+from canflock.nodes.runfolder import save_outputs
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import Command, NmtState
+from canflock.rig.rig import Rig
 
 LOG_COLUMNS = ("t", "counter", "sent_at", "theta", "omega", "target")
 
@@ -160,9 +161,9 @@ class LeaderNode(NodeBase):
 
 def main(args: argparse.Namespace) -> int:
     """``canflock leader``: run until STOP, SIGINT or SIGTERM."""
-    from canflock.nodes.commands.common import UsageError, fail_usage, load_rig
+    from canflock.cli.common import UsageError, fail_usage, load_rig
     from canflock.nodes.node import run_realtime
-    from canflock.nodes.runtime import open_node_bus, realtime_clock, realtime_priority
+    from canflock.nodes.shell import open_node_bus, realtime_clock, realtime_priority
 
     try:
         rig = load_rig(args)

@@ -26,8 +26,8 @@ import numpy as np
 
 from canflock.control.kernel import N_MEMORY, law_one
 from canflock.control.plant_runner import PlantRunner
-from canflock.nodes.node import NodeBase, SampleLog, save_outputs
-from canflock.nodes.rig import Rig
+from canflock.nodes.node import NodeBase, SampleLog
+from canflock.nodes.runfolder import save_outputs
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import (
@@ -39,6 +39,7 @@ from canflock.protocol.ids import (
     NmtState,
     StateFlags,
 )
+from canflock.rig.rig import Rig
 
 SAMPLE_COLUMNS = ("t", "theta", "omega", "u", "current", "status", "ref_theta", "ref_age")
 RX_COLUMNS = ("counter", "rx_timestamp", "used_at")
@@ -308,7 +309,7 @@ class MotorNode(NodeBase):
 
 def add_node_args(p: argparse.ArgumentParser) -> None:
     """Arguments every node process takes."""
-    from canflock.nodes.commands.common import add_scenario_args
+    from canflock.cli.common import add_scenario_args
     from canflock.nodes.presence import add_presence_args
 
     add_scenario_args(p)
@@ -319,8 +320,8 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``canflock motor``: run follower ``--id`` until STOP, SIGINT or SIGTERM."""
-    from canflock.nodes.commands.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.runtime import open_node_bus, realtime_clock, realtime_priority
+    from canflock.cli.common import UsageError, fail_usage, load_rig
+    from canflock.nodes.shell import open_node_bus, realtime_clock, realtime_priority
 
     try:
         rig = load_rig(args)

@@ -11,16 +11,13 @@ same node code runs in tests and in use.
 from __future__ import annotations
 
 import gc
-import json
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from pathlib import Path
 from typing import Any, Protocol
 
 import can
 import numpy as np
 
-from canflock.nodes import atomic
 from canflock.nodes.clock import Clock, SteppedClock
 from canflock.nodes.scheduler import LoopStats, Scheduler
 from canflock.protocol import ids
@@ -170,39 +167,6 @@ class Node(Protocol):
     done: bool
 
     def step(self, now: float) -> None: ...
-
-
-def write_outputs(
-    out_dir: Path | None, name: str, stats: dict[str, Any], arrays: dict[str, np.ndarray]
-) -> None:
-    """nodes/<name>.json (statistics) and nodes/<name>.npz (samples) in a run folder."""
-    if out_dir is None:
-        return
-    out_dir.mkdir(parents=True, exist_ok=True)
-    # samples first: a statistics file means the node's outputs are complete
-    atomic.save_npz(out_dir / f"{name}.npz", arrays)
-    atomic.write_text(out_dir / f"{name}.json", json.dumps(stats, indent=1, default=_plain))
-
-
-def save_outputs(
-    out_dir: Path | None, name: str, stats: dict[str, Any], arrays: dict[str, np.ndarray]
-) -> bool:
-    """``write_outputs``, or one clear line on stderr when the disk refuses (False)."""
-    try:
-        write_outputs(out_dir, name, stats, arrays)
-    except OSError as exc:
-        atomic.say(f"{name}: cannot write its statistics and samples to {out_dir}: "
-                   f"{exc.strerror or exc}")  # fmt: skip
-        return False
-    return True
-
-
-def _plain(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return str(obj)
 
 
 def run_realtime(node: Node, clock: Clock, stop: Callable[[], bool]) -> LoopStats:

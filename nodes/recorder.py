@@ -1,9 +1,10 @@
 """A rig's zenoh stream recorded with rerun: into an .rrd file, a live viewer, or both.
 
-``Recorder`` subscribes to ``canflock/<rig>/**`` (payloads and keys: ``canflock.nodes.zpayload``),
-decodes every sample, counts and ignores the malformed ones, and logs the rest on ONE timeline,
-``bus_time`` (a rerun *timestamp* timeline: the payload's bus time, epoch seconds, as
-nanoseconds). Entities, and the keys and columns they come from (n followers, m sync errors)::
+``Recorder`` subscribes to ``canflock/<rig>/**`` (payloads and keys:
+``canflock.protocol.telemetry``), decodes every sample, counts and ignores the malformed ones,
+and logs the rest on ONE timeline, ``bus_time`` (``canflock.recording.layout``: a rerun
+*timestamp* timeline, the payload's bus time, epoch seconds, as nanoseconds). Entities, and
+the keys and columns they come from (n followers, m sync errors)::
 
     angles/theta_0       leader/state[0]         rad     the leader's reference theta_0
     angles/theta_<i>     motor/<i>/state[0]      rad     follower i's angle
@@ -46,34 +47,34 @@ import collections
 import contextlib
 import json
 import math
-import os
-import re
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 import tomllib
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 import zenoh
 
-from canflock.nodes import zpayload
-from canflock.nodes.zpayload import HEADER, Kind
-from canflock.nodes.zsession import ZenohSetupError, free_port, open_session, rig_key
+from canflock.nodes.zsession import ZenohSetupError, open_session, rig_key
+from canflock.protocol import telemetry
+from canflock.protocol.telemetry import HEADER, Kind
+from canflock.recording.layout import (
+    APPLICATION_ID,
+    TIMELINE,
+    blueprint,
+    bus_time_ns,
+    reading_names,
+)
+from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
 
-APPLICATION_ID = "canflock"
-TIMELINE = "bus_time"
-VIEWER_URL = re.compile(r"^rerun(\+https?)?://[^/\s]+/proxy$")
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
 MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
 Emit = Callable[[np.ndarray, np.ndarray], None]  # (bus_time ns, values) -> send_columns
@@ -84,60 +85,13 @@ class RecorderSetupError(Exception):
     sentence, exit code 2 on the command line."""
 
 
-def reading_names(reading: str, n: int) -> list[str]:
-    """Names of the sync errors E_i in a reading of ``canflock.control.metrics`` (n followers)."""
-    adjacent = [f"E_{i} = theta_{i} - theta_{i + 1}" for i in range(1, n)]
-    if reading == "stop":
-        return adjacent
-    if reading == "wrap":
-        return [*adjacent, f"E_{n} = theta_{n} - theta_1"]
-    if reading == "lead":
-        return [*adjacent, f"E_{n} = theta_{n} - theta_0"]
-    if reading == "track":
-        return [f"E_{i} = theta_{i} - theta_0" for i in range(1, n + 1)]
-    raise ValueError(f"unknown sync reading {reading!r} (stop, wrap, lead, track)")
-
-
-def bus_time_ns(t: np.ndarray) -> np.ndarray:
-    """Epoch seconds (float64) as datetime64[ns], rounded to the nanosecond (whole seconds and
-    the fraction apart, so no precision is lost in the product)."""
-    whole = np.floor(t)
-    ns = whole.astype(np.int64) * 1_000_000_000 + np.round((t - whole) * 1e9).astype(np.int64)
-    return ns.astype("datetime64[ns]")
-
-
-def blueprint(n: int, matrix_range_rad: float) -> rrb.Blueprint:
-    """The viewer layout: time series on the left, D, J and the bus on the right."""
-    series = rrb.TimeSeriesView
-    left = rrb.Vertical(
-        series(origin="/angles", name="angles theta_i (rad)"),
-        series(origin="/tracking", name="tracking errors e_i = theta_0 - theta_i (rad)"),
-        rrb.Tabs(
-            series(origin="/sync", name="sync errors E_i (rad)"),
-            series(origin="/graph", name="graph error E = (A o D) 1 (rad)"),
-        ),
-        series(origin="/effort", name="control effort u_i"),
-    )
-    right = rrb.Vertical(
-        rrb.Spatial2DView(
-            origin="/matrix", name=f"D = theta_i - theta_j (+-{matrix_range_rad:g} rad)"
-        ),
-        series(origin="/cost", name="J"),
-        rrb.Horizontal(
-            series(origin="/bus/load", name="bus load"),
-            series(origin="/bus/reference_age", name="reference age p50 (s)"),
-        ),
-        rrb.Tabs(
-            series(origin="/recorder/counters", name="recorder counters"),
-            rrb.TextDocumentView(origin="/recorder/stats", name="recorder stats"),
-        ),
-        row_shares=[3, 2, 2, 2],
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
-        collapse_panels=True,
-    )
+@contextlib.contextmanager
+def viewer_errors() -> Iterator[None]:
+    """A viewer that cannot be used is a recorder that cannot start."""
+    try:
+        yield
+    except ViewerError as exc:
+        raise RecorderSetupError(str(exc)) from None
 
 
 @dataclass
@@ -190,7 +144,7 @@ class _Route:
 
     def __post_init__(self) -> None:
         rows, cols = self.shape if len(self.shape) == 2 else (1, self.shape[0])
-        object.__setattr__(self, "header", (zpayload.VERSION, int(self.kind), rows, cols))
+        object.__setattr__(self, "header", (telemetry.VERSION, int(self.kind), rows, cols))
         object.__setattr__(self, "size", HEADER.size + 8 * rows * cols)
 
 
@@ -275,10 +229,11 @@ class Recorder:
         if out is not None:
             check_writable(out)
             sinks.append(rr.FileSink(str(out), write_footer=write_footer))
-        if viewer == "spawn":
-            self.viewer_process, self.viewer_url = spawn_viewer()
-        elif viewer is not None:
-            self.viewer_url = check_viewer_url(viewer)
+        with viewer_errors():
+            if viewer == "spawn":
+                self.viewer_process, self.viewer_url = spawn_viewer()
+            elif viewer is not None:
+                self.viewer_url = check_viewer_url(viewer)
         if self.viewer_url is not None:
             sinks.append(rr.GrpcSink(self.viewer_url))
         try:
@@ -286,7 +241,7 @@ class Recorder:
         except (RuntimeError, ValueError) as exc:
             raise RecorderSetupError(f"cannot open the rerun sinks: {exc}") from None
         self.rec.send_recording_name(f"canflock rig {self.rig}")
-        self.rec.send_blueprint(blueprint(self.n, self.matrix_range_rad), make_active=True)
+        self.rec.send_blueprint(blueprint(self.matrix_range_rad), make_active=True)
 
     def _log_static(self) -> None:
         log = self.rec.log
@@ -324,11 +279,12 @@ class Recorder:
             (Kind.BUS, (5 + n,)): (sc("bus/load", 0), sc("bus/reference_age", slice(5, 5 + n))),
         }
         out = {
-            zpayload.KEYS[kind]: _Route(kind, shape, emit) for (kind, shape), emit in routes.items()
+            telemetry.KEYS[kind]: _Route(kind, shape, emit)
+            for (kind, shape), emit in routes.items()
         }
         for i in range(1, n + 1):
             emit = (sc(f"angles/theta_{i}", 0), sc(f"effort/u_{i}", 2))
-            out[zpayload.motor_key(i)] = _Route(Kind.MOTOR, (4,), emit)
+            out[telemetry.motor_key(i)] = _Route(Kind.MOTOR, (4,), emit)
         return out
 
     def _scalars(self, entity: str, column: int | slice | None = None) -> Emit:
@@ -361,7 +317,7 @@ class Recorder:
         ``arrival`` (epoch s, default now) gives the lag behind bus_time in stats().
 
         Only the header is read here (the values are decoded per batch in flush); a sample
-        that is not exactly what its key carries goes through ``zpayload.decode``, which
+        that is not exactly what its key carries goes through ``telemetry.decode``, which
         tells a malformed payload (PayloadError) from a valid one of the wrong kind or shape.
         """
         arrival = time.time() if arrival is None else arrival
@@ -380,8 +336,8 @@ class Recorder:
             header = HEADER.unpack_from(data) if len(data) >= HEADER.size else None
             if header is None or header[:4] != route.header or len(data) != route.size:
                 try:
-                    zpayload.decode(data)
-                except zpayload.PayloadError:
+                    telemetry.decode(data)
+                except telemetry.PayloadError:
                     ks.malformed += 1
                 else:
                     ks.mismatched += 1
@@ -569,93 +525,6 @@ def check_writable(out: Path) -> None:
         out.unlink(missing_ok=True)
 
 
-def check_viewer_url(url: str) -> str:
-    """The URL of a running viewer, RecorderSetupError if malformed or (on this host) closed."""
-    if not VIEWER_URL.match(url):
-        raise RecorderSetupError(
-            f"viewer URL {url!r}: expected rerun+http://HOST:PORT/proxy (or rerun://, "
-            "rerun+https://)"
-        )
-    host_port = url.split("://", 1)[1].rsplit("/", 1)[0]
-    host, _, port = host_port.rpartition(":")
-    if host in ("127.0.0.1", "localhost") and port.isdigit() and not _accepts(host, int(port)):
-        raise RecorderSetupError(f"no rerun viewer is listening at {url}")
-    return url
-
-
-def _accepts(host: str, port: int, timeout_s: float = 1.0) -> bool:
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return True
-    except OSError:
-        return False
-
-
-def rerun_binary() -> str | None:
-    """The viewer binary of the installed rerun-sdk (its ``rerun_cli`` folder: the ``rerun``
-    script next to the interpreter is a Python wrapper whose child outlives a terminate()),
-    else ``rerun`` next to the interpreter or on PATH; None if there is none."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("rerun_cli")
-    for folder in (spec.submodule_search_locations or []) if spec else []:
-        exe = Path(folder) / "rerun"
-        if exe.is_file() and os.access(exe, os.X_OK):
-            return str(exe)
-    local = Path(sys.executable).with_name("rerun")
-    if local.is_file() and os.access(local, os.X_OK):
-        return str(local)
-    return shutil.which("rerun")
-
-
-def check_display() -> None:
-    """RecorderSetupError on Linux without a display for a viewer window."""
-    if sys.platform.startswith("linux") and not (
-        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    ):
-        raise RecorderSetupError(
-            "no display for a viewer window (DISPLAY and WAYLAND_DISPLAY unset): connect to a "
-            "running viewer with --connect-viewer URL, or record to a file"
-        )
-
-
-def spawn_viewer(timeout_s: float = 20.0) -> tuple[subprocess.Popen[bytes], str]:
-    """Start a rerun viewer listening on 127.0.0.1 only (rr.spawn would bind 0.0.0.0) in a
-    session of its own, so it stays open after the recorder; (process, its URL)."""
-    exe = rerun_binary()
-    if exe is None:
-        raise RecorderSetupError("no rerun binary found (pip install rerun-sdk==0.41.0)")
-    check_display()
-    port = free_port()
-    cmd = [
-        exe,
-        "--hide-welcome-screen",
-        "--bind",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--expect-data-soon",
-        "--memory-limit",
-        "25%",
-    ]
-    proc = subprocess.Popen(
-        cmd,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    deadline = time.monotonic() + timeout_s
-    while not _accepts("127.0.0.1", port, 0.2):
-        if proc.poll() is not None:
-            raise RecorderSetupError(f"the rerun viewer exited at start (code {proc.returncode})")
-        if time.monotonic() > deadline:
-            proc.terminate()
-            raise RecorderSetupError(f"the rerun viewer did not listen within {timeout_s:g} s")
-        time.sleep(0.1)
-    return proc, f"rerun+http://127.0.0.1:{port}/proxy"
-
-
 def open_zenoh(connect: Sequence[str], config_file: str | None, timeout_s: float) -> zenoh.Session:
     """A client session, or RecorderSetupError if it is not open within timeout_s (canflock's
     clients wait for their router forever; a recorder says so and stops)."""
@@ -683,7 +552,7 @@ def open_zenoh(connect: Sequence[str], config_file: str | None, timeout_s: float
 
 def rig_config(session: zenoh.Session, rig: str, timeout_s: float) -> tuple[int, str]:
     """(n, sync reading) of the scenario the bridge answers on ``canflock/<rig>/config``."""
-    from canflock.nodes import scenario_file
+    from canflock.rig import scenario_file
 
     key = rig_key(rig, "config")
     for reply in session.get(key, timeout=timeout_s):
@@ -704,7 +573,7 @@ def rig_config(session: zenoh.Session, rig: str, timeout_s: float) -> tuple[int,
 def _rig_shape(args: argparse.Namespace, session: zenoh.Session | None) -> tuple[int, str]:
     """(n, reading) from --scenario, else --followers/--reading, else the bridge's config."""
     if args.scenario:
-        from canflock.nodes import scenario_file
+        from canflock.rig import scenario_file
 
         try:
             s = scenario_file.load(args.scenario)
@@ -732,10 +601,11 @@ def _check_args(args: argparse.Namespace) -> None:
             raise RecorderSetupError(f"{option}: must be positive (got {value})")
     if args.out is not None:
         check_writable(args.out)
-    if args.viewer == "spawn":
-        check_display()
-    elif args.viewer is not None:
-        check_viewer_url(args.viewer)
+    with viewer_errors():
+        if args.viewer == "spawn":
+            check_display()
+        elif args.viewer is not None:
+            check_viewer_url(args.viewer)
     try:
         rig_key(args.rig)
     except ZenohSetupError as exc:
@@ -745,7 +615,7 @@ def _check_args(args: argparse.Namespace) -> None:
 def run_recorder(args: argparse.Namespace) -> int:
     """``canflock record`` / ``canflock view``: record until SIGINT, SIGTERM or --duration.
 
-    Arguments (``canflock.nodes.commands.record.add_recorder_args``): rig, followers, reading,
+    Arguments (``canflock.cli.record.add_recorder_args``): rig, followers, reading,
     scenario, connect, zenoh_config, connect_timeout, out, viewer, duration, flush_s,
     matrix_range. Prints the final stats as one JSON line on stdout. Exit codes: 0 done,
     1 failed while running, 2 setup (zenoh unreachable, output not writable, bad arguments).
@@ -795,7 +665,7 @@ def run_recorder(args: argparse.Namespace) -> int:
         try:
             stats = recorder.run(stop, args.duration)
         except Exception as exc:  # the file is closed by run(); say what broke, in one line
-            from canflock.nodes.atomic import disk_full
+            from canflock.nodes.runfolder import disk_full
 
             if args.out is not None and disk_full(args.out.parent):
                 print(

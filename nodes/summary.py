@@ -20,7 +20,7 @@ import numpy as np
 
 from canflock.control.metrics import summarize
 from canflock.control.simulate import simulate
-from canflock.nodes.rig import Rig
+from canflock.rig.rig import Rig
 
 
 def _load(folder: Path, name: str) -> tuple[dict[str, Any] | None, dict[str, np.ndarray] | None]:

@@ -30,16 +30,16 @@ from typing import IO, Any, Protocol
 import can
 import tomli_w
 
-from canflock.nodes import atomic
+from canflock.nodes import runfolder
 from canflock.nodes.buslog import BusLog
 from canflock.nodes.node import NodeBase
-from canflock.nodes.rig import Rig
 from canflock.nodes.summary import summarize_run
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import Command, NmtState
+from canflock.rig.rig import Rig
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 @dataclass
@@ -396,7 +396,7 @@ def zenoh_alive(session: Any, rig: str, names: Sequence[str]) -> bool:
 def join_bus(
     url: str, rig: Rig, broker: subprocess.Popen[bytes] | None, filtered: bool
 ) -> can.BusABC:
-    from canflock.nodes.runtime import open_node_bus
+    from canflock.nodes.shell import open_node_bus
 
     deadline = time.monotonic() + 20.0
     while True:
@@ -492,7 +492,7 @@ def _finish(
         if code not in (None, 0) and name not in result.dead:
             result.dead[name] = f"exited with code {code}"
     if screenshot and (run / "demo.rrd").exists():
-        from canflock.nodes.commands.snapshot import SnapshotError, snapshot
+        from canflock.recording.snapshot import SnapshotError, snapshot
 
         try:
             snapshot(run / "demo.rrd", run / "demo.png")
@@ -503,10 +503,10 @@ def _finish(
         summary["emcy"] = result.emcy
         summary["missed_start"] = result.missed_start
         try:
-            atomic.write_text(run / "summary.json", json.dumps(summary, indent=1, default=str))
+            runfolder.write_text(run / "summary.json", json.dumps(summary, indent=1, default=str))
         except OSError as exc:
             result.warnings.append(f"cannot write summary.json: {exc.strerror or exc}")
-    if atomic.disk_full(run):
+    if runfolder.disk_full(run):
         missing = [c.name for c in children if not (run / "nodes" / f"{c.name}.json").exists()]
         result.warnings.append(
             f"the disk under {run} is full: files may be missing"

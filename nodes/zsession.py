@@ -12,27 +12,31 @@ from __future__ import annotations
 import json
 import os
 import re
-import socket
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
 import zenoh
 
+from canflock.recording.viewer import free_port  # one helper for every loopback port
+
 Mode = Literal["client", "peer", "router"]
 ENV = "ZENOH_CONFIG"
+__all__ = [
+    "ENV",
+    "Mode",
+    "ZenohSetupError",
+    "config",
+    "free_port",
+    "loopback",
+    "open_session",
+    "rig_key",
+]
 RETRY = '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}'
 
 
 class ZenohSetupError(Exception):
     """A zenoh session that cannot be opened, with what to do about it."""
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def loopback(port: int) -> str:

@@ -9,12 +9,12 @@ configuration's arbitration, bit timing, delays, losses, error frames, bus-off a
 interference (from the same seed, drawn in the same order). The result, per stream and
 receiver, is when each instance was released, on the wire and delivered (or that it was not).
 
-The caller (``canflock.nodes.netsim``) describes the traffic as plain ``Stream`` data: this
-package knows buses, not rigs. Payloads are zero bytes of the message's length: with the
-default worst-case stuffing (and with none) a frame's length depends on its DLC only, so that
-is exact. With ``stuffing = "exact"`` the schedule times zero payloads (a stuff bit per five
-payload bits, where real values, counters and CRCs give fewer or more, within the worst case
-of one per four): a few bits per frame off, the one case where it is not the nodes' bus.
+The caller (``canflock.studies.experiments.virtual``) describes the traffic as plain ``Stream``
+data: this package knows buses, not rigs. Payloads are zero bytes of the message's length: with
+the default worst-case stuffing (and with none) a frame's length depends on its DLC only, so
+that is exact. With ``stuffing = "exact"`` the schedule times zero payloads (a stuff bit per
+five payload bits, where real values, counters and CRCs give fewer or more, within the worst
+case of one per four): a few bits per frame off, the one case where it is not the nodes' bus.
 Event frames are not part of a timetable: the caller adds the ones it can predict.
 """
 

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-CANFLOCK = [sys.executable, "-m", "canflock.nodes.cli"]
+CANFLOCK = [sys.executable, "-m", "canflock.cli"]
 
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:

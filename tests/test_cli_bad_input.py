@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes.cli import main
+from canflock.cli.main import main
 
 TIMEOUT_S = 120  # a bound for a hung process, not a timing assertion
 
@@ -107,7 +107,7 @@ def test_bad_command_line_starts_nothing(
     env = {**os.environ, "CANFLOCK_RUN_DIR": str(tmp_path / "bus-run"), "NO_COLOR": "1"}
     env.pop("ZENOH_CONFIG", None)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "canflock.nodes.cli", *expand(args, tmp_path)],
+        [sys.executable, "-m", "canflock.cli", *expand(args, tmp_path)],
         cwd=tmp_path,
         env=env,
         stdin=subprocess.DEVNULL,

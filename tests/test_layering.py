@@ -9,9 +9,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 STDLIB = set(sys.stdlib_module_names)
 ALLOWED = {
-    "protocol": {"canflock.protocol", "cantools"},
+    "protocol": {"canflock.protocol", "cantools", "numpy"},
     "control": {"canflock.control", "numpy", "numba"},
-    "sim_bus": {"canflock.sim_bus", "canflock.protocol", "can", "numpy"},
+    "sim_bus": {"canflock.sim_bus", "can", "numpy"},
 }
 # I/O the pure packages must not touch even though it is in the standard library
 FORBIDDEN_STDLIB = {

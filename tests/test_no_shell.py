@@ -10,17 +10,13 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("protocol", "control", "sim_bus", "nodes")
+from tests.source import ROOT, sources
+
 ALLOWED_EXEC = {("protocol/codec.py", "_compile_factory")}
 SHELLS = {
     ("os", "system"), ("os", "popen"), ("os", "execl"), ("os", "execlp"), ("os", "spawnl"),
     ("subprocess", "getoutput"), ("subprocess", "getstatusoutput"), ("pty", "spawn"),
 }  # fmt: skip
-
-
-def sources() -> list[Path]:
-    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
 
 
 def offences(path: Path, rel: str | None = None) -> list[str]:
@@ -70,7 +66,7 @@ def test_no_shell_and_no_exec_of_input(path: Path) -> None:
 
 
 def test_scenario_and_sweep_files_are_read_as_toml_data() -> None:
-    for name in ("nodes/scenario_file.py", "nodes/experiment.py"):
+    for name in ("rig/scenario_file.py", "rig/sweep.py"):
         text = (ROOT / name).read_text()
         assert "tomllib" in text, name
         for risky in ("yaml.load(", "pickle.load", "runpy", "importlib.import_module("):

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The multi-host rig on one machine (issue 8): a router namespace R and hosts A, B, C joined by
-# veth pairs (python -m canflock.nodes.netns), each host on its own simulated CAN segment,
+# veth pairs (python -m canflock.host.netns), each host on its own simulated CAN segment,
 # the segments joined over zenoh by `canflock gateway`.
 #
 #   R  zenoh router on 10.77.1.1, 10.77.2.1, 10.77.3.1 port 7447 (no multicast scouting)
@@ -10,7 +10,7 @@
 #
 # Usage (root, iproute2):  tools/multihost-demo.sh [OUT] [SECONDS]
 #   default OUT runs/multihost-<timestamp>, SECONDS 20. While it runs, cut host B off with
-#     .venv/bin/python -m canflock.nodes.netns link b-<suffix> to-r down   (and ... up)
+#     .venv/bin/python -m canflock.host.netns link b-<suffix> to-r down   (and ... up)
 #   (the suffix is printed at the start). Everything is removed at exit, Ctrl-C included.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,7 +22,7 @@ RIG=multihost$$
 PORT=7447
 mkdir -p "$OUT/logs"
 OUT=$(cd "$OUT" && pwd)
-NETNS=("$PY" -m canflock.nodes.netns)
+NETNS=("$PY" -m canflock.host.netns)
 PIDS=()
 
 cleanup() {
@@ -38,7 +38,7 @@ echo "namespaces r-$SFX a-$SFX b-$SFX c-$SFX (layout in $OUT/netns.json)"
 # a 2-follower set-a (like `canflock demo --motors 2`), long enough for SECONDS_RUN
 "$PY" - "$OUT/scenario.toml" <<'EOF'
 import sys, tomli_w
-from canflock.nodes import scenario_file
+from canflock.rig import scenario_file
 _, data = scenario_file.load_raw("set-a")
 data = scenario_file.scale_followers(data, 2)
 data.setdefault("scenario", {})["duration_s"] = 3600.0
@@ -57,7 +57,7 @@ start() {
     shift 2
     mkdir -p "$OUT/run-$host"
     CANFLOCK_RUN_DIR=$OUT/run-$host "${NETNS[@]}" exec "$host-$SFX" -- \
-        "$PY" -m canflock.nodes.cli "$@" >"$OUT/logs/$name.log" 2>&1 &
+        "$PY" -m canflock.cli "$@" >"$OUT/logs/$name.log" 2>&1 &
     PIDS+=($!)
 }
 declare -A ROUTER=([a]=10.77.1.1 [b]=10.77.2.1 [c]=10.77.3.1)
@@ -77,7 +77,7 @@ start record c record "${ZC[@]}" --scenario "$SCEN" --out "$OUT/rig.rrd"
 for n in 1 2; do start "motor-$n" b motor "$SCEN" --id "$n" --bus simbus:b --out "$OUT/b"; done
 start leader a leader "$SCEN" --bus simbus:a --out "$OUT/a"
 echo "supervise on A for $SECONDS_RUN s (cut B: ${NETNS[*]} link b-$SFX to-r down)"
-CANFLOCK_RUN_DIR=$OUT/run-a "${NETNS[@]}" exec "a-$SFX" -- "$PY" -m canflock.nodes.cli \
+CANFLOCK_RUN_DIR=$OUT/run-a "${NETNS[@]}" exec "a-$SFX" -- "$PY" -m canflock.cli \
     supervise "$SCEN" --bus simbus:a --rig "$RIG" --zenoh "tcp/${ROUTER[a]}:$PORT" \
     --wait-for bridge --wait-for recorder --duration "$SECONDS_RUN" || true
 sleep 2  # the nodes end on STOP and write their outputs; then cleanup stops the services

@@ -20,7 +20,7 @@ from canflock.control.reference import (
     Step,
     Trapezoid,
 )
-from canflock.nodes import scenario_file as sf
+from canflock.rig import scenario_file as sf
 
 H = 1e-5  # grid step of the numerical derivatives, s
 

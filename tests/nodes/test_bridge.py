@@ -15,16 +15,16 @@ import pytest
 import zenoh
 
 from canflock.control.topology import star
-from canflock.nodes import scenario_file as sf
-from canflock.nodes import zpayload
 from canflock.nodes.bridge import BridgeNode, SyncState
-from canflock.nodes.zpayload import Kind
 from canflock.nodes.zsession import free_port, loopback, open_session
+from canflock.protocol import telemetry
+from canflock.protocol.telemetry import Kind
+from canflock.rig import scenario_file as sf
 from tests.nodes.rrdio import read_rrd
 from tests.nodes.test_nodes_lockstep import Rig4
 from tests.nodes.test_recorder import RecorderProcess
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def test_sync_state_gives_eq_4_5_6_and_the_running_J() -> None:
@@ -65,14 +65,14 @@ def test_bridge_on_the_bus_matches_the_state_frames(rig4: Rig4) -> None:
     rig4.start()
     rig4.run(0.8)
     assert bridge.state.t0 is not None and bridge.receiver.rejected == 0
-    last = {k: zpayload.decode(d) for k, d in published}
+    last = {k: telemetry.decode(d) for k, d in published}
     D = last["sync/matrix"].array
     th = bridge.state.theta
     np.testing.assert_allclose(D, th[:, None] - th[None, :])
     # the motors' last published states (State frames) are what the bridge holds
     for m in rig4.motors:
         assert abs(th[m.index] - m.samples.as_dict()["theta"][-1]) < 0.01
-    seqs = [zpayload.decode(d).seq for k, d in published if k == "sync/matrix"]
+    seqs = [telemetry.decode(d).seq for k, d in published if k == "sync/matrix"]
     assert seqs == list(range(len(seqs)))  # one per tick, no gaps
     J = last["sync/J"].array[0]
     assert 0.005 < J < 0.02  # set A, 0.8 s: the transient dominates (lockstep J(1 s) ~ 0.009)
@@ -120,7 +120,7 @@ def test_bridge_and_recorder_survive_the_router_going_away_and_coming_back(
     session = open_session("client", [ep])
     got: list[int] = []
     sub = session.declare_subscriber(
-        "canflock/t/sync/matrix", lambda s: got.append(zpayload.decode(s.payload.to_bytes()).seq)
+        "canflock/t/sync/matrix", lambda s: got.append(telemetry.decode(s.payload.to_bytes()).seq)
     )
     try:
         deadline = time.monotonic() + 60

@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 
 from canflock.control.topology import star
-from canflock.nodes import scenario_file as sf
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
+from canflock.rig import scenario_file as sf
 from tests.nodes.rrdio import read_rrd
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def start_demo(out: Path, *args: str) -> subprocess.Popen[str]:

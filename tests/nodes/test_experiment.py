@@ -15,16 +15,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from canflock.nodes import experiment_modes as em
-from canflock.nodes import experiment_run as er
-from canflock.nodes.cli import main
-from canflock.nodes.experiment import SweepError, shipped_names, toml_literal
-from canflock.nodes.experiment_modes import RunRequest
-from canflock.nodes.experiment_plan import Plan, bound_of, delay_q99, load_plan
-from canflock.nodes.experiment_point import PointResult
-from canflock.nodes.experiment_report import write_report
-from canflock.nodes.experiment_run import read_records, run_sweep
+from canflock.cli.main import main
+from canflock.rig.sweep import SweepError, shipped_names, toml_literal
 from canflock.sim_bus.config import Delay
+from canflock.studies.experiments import modes as em
+from canflock.studies.experiments import run as er
+from canflock.studies.experiments.modes import RunRequest
+from canflock.studies.experiments.plan import Plan, bound_of, delay_q99, load_plan
+from canflock.studies.experiments.point import PointResult
+from canflock.studies.experiments.report import write_report
+from canflock.studies.experiments.run import read_records, run_sweep
 
 SMALL = """
 name = "small"
@@ -338,7 +338,7 @@ values = [0.0, 0.3]
 
 
 def test_bound_of_set_a() -> None:
-    from canflock.nodes.scenario_file import load_rig
+    from canflock.rig.scenario_file import load_rig
 
     b = bound_of(load_rig("set-a"))
     assert 0 < b.reference_s < b.state_s < 1e-3 and b.schedulable and b.delay_q99_s == 0
@@ -538,7 +538,7 @@ def test_several_modes_are_compared_per_point(tmp_path: Path) -> None:
 
 
 def test_measured_result_from_a_run_folder(tmp_path: Path) -> None:
-    from canflock.nodes.scenario_file import load_rig
+    from canflock.rig.scenario_file import load_rig
 
     nodes = tmp_path / "nodes"
     nodes.mkdir()

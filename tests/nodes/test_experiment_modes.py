@@ -1,4 +1,4 @@
-"""`canflock experiment` with its real modes: virtual time (``canflock.nodes.netsim``) and the
+"""`canflock experiment` with its real modes: virtual time (``canflock.studies.experiments.virtual``) and the
 real processes on the simulated bus. Checks of the whole chain, on data, never on timing.
 
 Tolerances: J may not decrease by more than 1 % from one delay to the next (on the mean over
@@ -15,8 +15,8 @@ from typing import Any
 
 import pytest
 
-from canflock.nodes.experiment_plan import load_plan
-from canflock.nodes.experiment_run import run_sweep
+from canflock.studies.experiments.plan import load_plan
+from canflock.studies.experiments.run import run_sweep
 
 MONOTONE_TOLERANCE = 0.01  # J(d_k+1) >= (1 - tol) J(d_k), means over repetitions
 MODES_TOLERANCE = 0.25  # |J_realtime / J_virtual - 1| at zero added delay

@@ -17,13 +17,13 @@ import can
 import numpy as np
 import pytest
 
-from canflock.nodes import atomic
+from canflock.nodes import runfolder
 from canflock.nodes.buslog import BusLog
-from canflock.nodes.faults import LOSS_PERIODS, Fault, Step, Watch, campaign, select
-from canflock.nodes.faults_check import Follower, read_bus_log, reference_gaps
-from canflock.nodes.node import save_outputs
+from canflock.nodes.runfolder import save_outputs
+from canflock.studies.faults.campaign import LOSS_PERIODS, Fault, Step, Watch, campaign, select
+from canflock.studies.faults.check import Follower, read_bus_log, reference_gaps
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def frame(i: int) -> can.Message:
@@ -84,16 +84,16 @@ def test_atomic_writes_leave_the_old_file_or_none(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     target = tmp_path / "summary.json"
-    atomic.write_text(target, '{"old": 1}')
+    runfolder.write_text(target, '{"old": 1}')
 
     def no_space(_fd: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", no_space)
     with pytest.raises(OSError):
-        atomic.write_text(target, '{"new": 2}')
+        runfolder.write_text(target, '{"new": 2}')
     with pytest.raises(OSError):
-        atomic.save_npz(tmp_path / "samples.npz", {"x": np.arange(3.0)})
+        runfolder.save_npz(tmp_path / "samples.npz", {"x": np.arange(3.0)})
     assert json.loads(target.read_text()) == {"old": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]  # no temporaries
 

@@ -1,4 +1,4 @@
-"""Fuzzing the nodes' decoders: the bridge's zenoh payloads (``zpayload.decode``), the
+"""Fuzzing the nodes' decoders: the bridge's zenoh payloads (``telemetry.decode``), the
 CAN-over-zenoh gateway payloads (``gateway.decode``), the recorder's sample handling
 (``Recorder.ingest``: malformed samples counted, never raised), and a follower motor's
 receive path fed random and forged frames on a virtual segment: its control effort u and
@@ -22,19 +22,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from canflock.nodes import gateway, zpayload
+from canflock.nodes import gateway
 from canflock.nodes import recorder as rec_mod
-from canflock.nodes import scenario_file as sf
 from canflock.nodes.clock import SteppedClock
 from canflock.nodes.leader import LeaderNode
 from canflock.nodes.motor import MotorNode
 from canflock.nodes.node import Lockstep
-from canflock.nodes.rig import Rig
 from canflock.nodes.supervisor import Supervisor
-from canflock.protocol import ids
+from canflock.protocol import ids, telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import e2e_crc
 from canflock.protocol.ids import Command
+from canflock.recording import layout
+from canflock.rig import scenario_file as sf
+from canflock.rig.rig import Rig
 from canflock.sim_bus.virtual_time import VirtualSegment
 from tests.fuzzing import garbage
 
@@ -43,7 +44,7 @@ any_floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 # --- zpayload ------------------------------------------------------------------------------------
 
 zpayloads = st.builds(
-    lambda kind, seq, t, rows, cols, values: zpayload.encode(
+    lambda kind, seq, t, rows, cols, values: telemetry.encode(
         kind,
         seq,
         t,
@@ -51,7 +52,7 @@ zpayloads = st.builds(
             rows, cols
         ),
     ),
-    st.sampled_from(zpayload.Kind),
+    st.sampled_from(telemetry.Kind),
     st.integers(0, 2**32 - 1),
     any_floats,
     st.integers(0, 4),
@@ -64,11 +65,11 @@ zpayloads = st.builds(
 @given(garbage(zpayloads, max_size=80))
 def test_zpayload_decode_raises_only_payload_error_and_round_trips(data: bytes) -> None:
     try:
-        p = zpayload.decode(data)
-    except zpayload.PayloadError:
+        p = telemetry.decode(data)
+    except telemetry.PayloadError:
         return
-    assert isinstance(p.kind, zpayload.Kind) and 0 <= p.seq < 2**32
-    assert zpayload.encode(p.kind, p.seq, p.bus_time, p.array) == data
+    assert isinstance(p.kind, telemetry.Kind) and 0 <= p.seq < 2**32
+    assert telemetry.encode(p.kind, p.seq, p.bus_time, p.array) == data
 
 
 # --- gateway -------------------------------------------------------------------------------------
@@ -111,16 +112,16 @@ def test_gateway_decode_raises_only_payload_error_and_round_trips(data: bytes) -
 
 N = 4
 RIG = "fuzz"
-M = len(rec_mod.reading_names("stop", N))
-SHAPES: dict[str, tuple[zpayload.Kind, tuple[int, ...]]] = {
-    "leader/state": (zpayload.Kind.LEADER, (2,)),
-    "sync/tracking": (zpayload.Kind.TRACKING, (N,)),
-    "sync/errors": (zpayload.Kind.SYNC, (M,)),
-    "sync/graph_error": (zpayload.Kind.GRAPH, (N + 1,)),
-    "sync/matrix": (zpayload.Kind.MATRIX, (N + 1, N + 1)),
-    "sync/J": (zpayload.Kind.COST, (3,)),
-    "bus/stats": (zpayload.Kind.BUS, (5 + N,)),
-    **{zpayload.motor_key(i): (zpayload.Kind.MOTOR, (4,)) for i in range(1, N + 1)},
+M = len(layout.reading_names("stop", N))
+SHAPES: dict[str, tuple[telemetry.Kind, tuple[int, ...]]] = {
+    "leader/state": (telemetry.Kind.LEADER, (2,)),
+    "sync/tracking": (telemetry.Kind.TRACKING, (N,)),
+    "sync/errors": (telemetry.Kind.SYNC, (M,)),
+    "sync/graph_error": (telemetry.Kind.GRAPH, (N + 1,)),
+    "sync/matrix": (telemetry.Kind.MATRIX, (N + 1, N + 1)),
+    "sync/J": (telemetry.Kind.COST, (3,)),
+    "bus/stats": (telemetry.Kind.BUS, (5 + N,)),
+    **{telemetry.motor_key(i): (telemetry.Kind.MOTOR, (4,)) for i in range(1, N + 1)},
 }
 
 
@@ -129,18 +130,18 @@ def samples(draw: st.DrawFn) -> tuple[str, bytes]:
     """(key, payload): mostly a known key with its payload, mutated, of another key, or random."""
     sub = draw(st.one_of(st.sampled_from(sorted(SHAPES)), st.text(max_size=12)))
     key = draw(st.sampled_from([f"canflock/{RIG}/", "canflock/other/", ""])) + sub
-    kind, shape = SHAPES.get(sub, (zpayload.Kind.MOTOR, (4,)))
+    kind, shape = SHAPES.get(sub, (telemetry.Kind.MOTOR, (4,)))
     seq = draw(st.one_of(st.integers(0, 20), st.integers(0, 2**32 - 1)))
     t = draw(st.one_of(st.floats(0.0, 50.0), any_floats))
     values = np.full(shape, draw(any_floats))
-    valid = st.just(zpayload.encode(kind, seq, t, values))
+    valid = st.just(telemetry.encode(kind, seq, t, values))
     return key, draw(st.one_of(valid, garbage(valid, max_size=300), zpayloads))
 
 
 @pytest.fixture(scope="module")
 def recorder(tmp_path_factory: pytest.TempPathFactory) -> Any:
     path = tmp_path_factory.mktemp("rec") / "fuzz.rrd"
-    r = rec_mod.Recorder(RIG, N, rec_mod.reading_names("stop", N), None, path, None)
+    r = rec_mod.Recorder(RIG, N, layout.reading_names("stop", N), None, path, None)
     yield r
     r.close()
 
@@ -182,7 +183,7 @@ def test_recorder_counts_a_bus_time_outside_datetime64_ns_as_malformed(
     before = recorder.stats()["malformed"]
     bad = (math.nan, math.inf, -math.inf, 1e300, -1e300, 9.3e9)
     for t in bad:
-        data = zpayload.encode(zpayload.Kind.LEADER, 1, t, np.zeros(2))
+        data = telemetry.encode(telemetry.Kind.LEADER, 1, t, np.zeros(2))
         assert not recorder.ingest(f"canflock/{RIG}/leader/state", data)
     assert recorder.stats()["malformed"] - before == len(bad)
     recorder.flush()

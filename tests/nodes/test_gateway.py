@@ -25,7 +25,7 @@ from canflock.nodes.gateway import Frame, Gateway, PayloadError, decode, encode,
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.sim_bus.url import open_bus
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 # --- pure ---------------------------------------------------------------------------------------
@@ -299,7 +299,7 @@ def test_a_rig_split_across_two_segments_runs_through_the_gateways(net: Net) -> 
     all cross the gateways; the followers run and accept references."""
     import tomli_w
 
-    from canflock.nodes import scenario_file
+    from canflock.rig import scenario_file
 
     _, data = scenario_file.load_raw("set-a")
     scenario = net.tmp / "two.toml"

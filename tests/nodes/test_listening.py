@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 LOOPBACK = ("127.0.0.1", "::1")
 TCP_LISTEN = "0A"
 

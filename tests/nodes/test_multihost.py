@@ -1,6 +1,6 @@
 """The multi-host rig (issue 8): three hosts and a router, one machine, network namespaces.
 
-Layout (``canflock.nodes.netns.star``), each host on its own simulated CAN segment and run
+Layout (``canflock.host.netns.star``), each host on its own simulated CAN segment and run
 directory (Unix sockets are not separated by namespaces)::
 
     R  zenoh router listening on 10.77.1.1, 10.77.2.1, 10.77.3.1 (port 7447), no scouting
@@ -32,16 +32,16 @@ from typing import IO, Any
 import numpy as np
 import pytest
 
-from canflock.nodes import scenario_file
-from canflock.nodes.netns import Netns, NetnsError, check_permitted, list_namespaces, star
+from canflock.host.netns import Netns, NetnsError, check_permitted, list_namespaces, star
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
+from canflock.rig import scenario_file
 from tests.nodes.rrdio import read_rrd
 
 pytestmark = pytest.mark.slow
 
 PORT = 7447  # each namespace has its own port space
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 FOLLOWERS = (1, 2)
 RUNNING, SAFE_STOP = int(ids.MotorStatus.RUNNING), int(ids.MotorStatus.SAFE_STOP)
 

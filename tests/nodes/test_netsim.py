@@ -19,11 +19,20 @@ import numpy as np
 import pytest
 
 from canflock.control.metrics import summarize
-from canflock.nodes import scenario_file as sf
 from canflock.nodes.clock import SteppedClock
 from canflock.nodes.leader import LeaderNode
 from canflock.nodes.motor import MotorNode
-from canflock.nodes.netsim import (
+from canflock.nodes.node import Lockstep
+from canflock.nodes.summary import _hold
+from canflock.nodes.supervisor import Supervisor
+from canflock.protocol import ids
+from canflock.protocol.e2e import E2EReceiver, E2ESender
+from canflock.protocol.ids import Command
+from canflock.rig import scenario_file as sf
+from canflock.rig.rig import Rig
+from canflock.sim_bus.timing import frame_bits
+from canflock.sim_bus.virtual_time import VirtualSegment
+from canflock.studies.experiments.virtual import (
     VirtualRun,
     e2e_accepted,
     heartbeat_times,
@@ -31,15 +40,6 @@ from canflock.nodes.netsim import (
     simulate_virtual,
     with_seed,
 )
-from canflock.nodes.node import Lockstep
-from canflock.nodes.rig import Rig
-from canflock.nodes.summary import _hold
-from canflock.nodes.supervisor import Supervisor
-from canflock.protocol import ids
-from canflock.protocol.e2e import E2EReceiver, E2ESender
-from canflock.protocol.ids import Command
-from canflock.sim_bus.timing import frame_bits
-from canflock.sim_bus.virtual_time import VirtualSegment
 
 from .test_nodes_lockstep import Rig4
 

@@ -11,16 +11,16 @@ import pytest
 
 from canflock.control.metrics import summarize
 from canflock.control.simulate import simulate
-from canflock.nodes import scenario_file as sf
 from canflock.nodes.clock import SteppedClock
 from canflock.nodes.leader import LeaderNode
 from canflock.nodes.motor import MotorNode
 from canflock.nodes.node import Lockstep
-from canflock.nodes.rig import Rig
 from canflock.nodes.supervisor import Supervisor
 from canflock.protocol import ids
 from canflock.protocol.e2e import E2ESender
 from canflock.protocol.ids import Command, EmcyReason, MotorStatus
+from canflock.rig import scenario_file as sf
+from canflock.rig.rig import Rig
 from canflock.sim_bus.virtual_time import VirtualSegment
 
 

@@ -2,7 +2,7 @@
 
 The fake bridge publishes a 4-follower rig with known values (theta_i = 0.001 k + 0.1 i at
 bus time T0 + k / 100 s, seq k); the recorder runs as its own process
-(``python -m canflock.nodes.commands.record``) and is stopped by SIGINT or SIGTERM mid-run. The
+(``python -m canflock.cli.record``) and is stopped by SIGINT or SIGTERM mid-run. The
 .rrd is then read back with ``rerun.chunk.RrdReader`` (its LazyStore needs the footer, so a
 truncated file fails) and checked by ``rerun rrd verify``. Assertions are on data, never timing.
 """
@@ -28,9 +28,11 @@ import zenoh
 
 from canflock.control.metrics import sync_errors
 from canflock.nodes import recorder as rec_mod
-from canflock.nodes import zpayload
-from canflock.nodes.zpayload import Kind
 from canflock.nodes.zsession import free_port, loopback, open_session
+from canflock.protocol import telemetry
+from canflock.protocol.telemetry import Kind
+from canflock.recording import layout
+from canflock.recording import viewer as rr_viewer
 from tests.nodes.rrdio import read_rrd
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -70,7 +72,7 @@ class FakeBridge:
 
     @staticmethod
     def keys() -> list[str]:
-        return [*zpayload.KEYS.values(), *(zpayload.motor_key(i) for i in range(1, N + 1))]
+        return [*telemetry.KEYS.values(), *(telemetry.motor_key(i) for i in range(1, N + 1))]
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.pubs.get(key)
@@ -85,7 +87,7 @@ class FakeBridge:
             self.publisher(key).put(data)
 
     def put(self, key: str, kind: Kind, seq: int, t: float, array: Any) -> None:
-        self.put_raw(key, zpayload.encode(kind, seq, t, np.asarray(array, dtype=float)))
+        self.put_raw(key, telemetry.encode(kind, seq, t, np.asarray(array, dtype=float)))
 
     def tick(self, skip: tuple[str, ...] = ()) -> None:
         """Publish tick k of every key (but those in skip) and advance k."""
@@ -99,7 +101,7 @@ class FakeBridge:
             "leader/state": (Kind.LEADER, [th[0], 0.1]),
         }
         for i in range(1, N + 1):
-            out[zpayload.motor_key(i)] = (Kind.MOTOR, [th[i], 0.1, 0.5 * i + k, 0.001])
+            out[telemetry.motor_key(i)] = (Kind.MOTOR, [th[i], 0.1, 0.5 * i + k, 0.001])
         for key, (kind, array) in out.items():
             if key not in skip:
                 self.put(key, kind, k, t, array)
@@ -150,7 +152,7 @@ class RecorderProcess:
 
     def __init__(self, module: str, *args: str) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", f"canflock.nodes.commands.{module}", *args],
+            [sys.executable, "-m", f"canflock.cli.{module}", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -253,7 +255,7 @@ def test_stopped_recorder_leaves_a_complete_rrd_with_the_values(
         assert len(ticks) == stats["keys"][key]["logged"] > 100
         for k, ns, v in zip(ticks, d["bus_time"], d["Scalars:scalars"], strict=True):
             assert v == [angles(k)[column]]  # exact float64
-            assert ns == int(rec_mod.bus_time_ns(np.array([bus_time(k)]))[0].astype(np.int64))
+            assert ns == int(layout.bus_time_ns(np.array([bus_time(k)]))[0].astype(np.int64))
     u = data["/effort/u_2"]
     assert all(
         v == [1.0 + tick_of(ns)] for ns, v in zip(u["bus_time"], u["Scalars:scalars"], strict=True)
@@ -268,7 +270,7 @@ def test_stopped_recorder_leaves_a_complete_rrd_with_the_values(
     np.testing.assert_array_equal(D, th[:, None] - th[None, :])
     assert m["static:DepthImage:depth_range"] == [[[-0.5, 0.5]]]
 
-    assert data["/sync/E"]["static:SeriesLines:names"][0] == rec_mod.reading_names("stop", N)
+    assert data["/sync/E"]["static:SeriesLines:names"][0] == layout.reading_names("stop", N)
     assert all(len(v) == N - 1 for v in data["/sync/E"]["Scalars:scalars"])
     assert all(len(v) == N for v in data["/bus/reference_age"]["Scalars:scalars"])
     assert data["/recorder/counters"]["Scalars:scalars"][-1][0] == 0.0  # gaps
@@ -287,15 +289,15 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
     bridge.tick(skip=("motor/1/state",))  # motor/1 misses seq 60: one gap of one sample
     for _ in range(10):
         bridge.tick()
-    leader = zpayload.encode(Kind.LEADER, 70, bus_time(70), np.array([9.0, 9.0]))
+    leader = telemetry.encode(Kind.LEADER, 70, bus_time(70), np.array([9.0, 9.0]))
     bridge.put_raw("leader/state", leader)  # seq 70 again: a duplicate (dropped)
-    old = zpayload.encode(Kind.COST, 65, bus_time(65), np.array([9.0, 9.0, 9.0]))
+    old = telemetry.encode(Kind.COST, 65, bus_time(65), np.array([9.0, 9.0, 9.0]))
     bridge.put_raw("sync/J", old)  # seq 65 after 70, older: out of order (dropped)
     bridge.put_raw("motor/2/state", b"garbage")  # malformed
-    bridge.put_raw("motor/2/state", zpayload.encode(Kind.MOTOR, 71, 0.0, np.ones(4))[:-3])
+    bridge.put_raw("motor/2/state", telemetry.encode(Kind.MOTOR, 71, 0.0, np.ones(4))[:-3])
     bridge.put("sync/matrix", Kind.MATRIX, 71, bus_time(71), np.ones((N, N)))  # wrong shape
     bridge.put("sync/tracking", Kind.MOTOR, 71, bus_time(71), np.ones(N))  # wrong kind
-    bridge.put_raw("nobody/knows", zpayload.encode(Kind.COST, 0, 0.0, np.ones(3)))
+    bridge.put_raw("nobody/knows", telemetry.encode(Kind.COST, 0, 0.0, np.ones(3)))
     for _ in range(20):
         bridge.tick()
     bridge.put("bus/stats", Kind.BUS, 0, bus_time(91), [0.5, 1, 0, 0, 1, 0, 0, 0, 0])  # restart
@@ -330,7 +332,7 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
 def test_followers_and_reading_come_from_the_bridge_config(tmp_path: Path) -> None:
     import tomli_w
 
-    from canflock.nodes import scenario_file
+    from canflock.rig import scenario_file
 
     _, raw = scenario_file.load_raw("set-a")
     raw.setdefault("metrics", {})["sync_reading"] = "wrap"
@@ -350,7 +352,7 @@ def test_followers_and_reading_come_from_the_bridge_config(tmp_path: Path) -> No
     assert stats["keys"]["sync/errors"]["logged"] == 30 and stats["mismatched"] == 0
     data = read_rrd(out)
     names = data["/sync/E"]["static:SeriesLines:names"][0]
-    assert names == rec_mod.reading_names("wrap", N) and names[-1].startswith("E_4")
+    assert names == layout.reading_names("wrap", N) and names[-1].startswith("E_4")
     assert all(len(v) == N for v in data["/sync/E"]["Scalars:scalars"])
 
 
@@ -359,7 +361,7 @@ def test_view_streams_to_a_running_viewer(bridge: FakeBridge, tmp_path: Path) ->
     from rerun.experimental import ViewerClient
 
     port = free_port()
-    exe = rec_mod.rerun_binary()
+    exe = rr_viewer.rerun_binary()
     assert exe is not None
     viewer = subprocess.Popen(
         [exe, "--headless", "--hide-welcome-screen", "--bind", "127.0.0.1", "--port", str(port)],
@@ -370,7 +372,7 @@ def test_view_streams_to_a_running_viewer(bridge: FakeBridge, tmp_path: Path) ->
     try:
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         deadline = time.monotonic() + 30
-        while not rec_mod._accepts("127.0.0.1", port, 0.2):
+        while not rr_viewer.accepts("127.0.0.1", port, 0.2):
             assert time.monotonic() < deadline and viewer.poll() is None
             time.sleep(0.05)
         bridge.start()
@@ -395,17 +397,17 @@ def test_view_streams_to_a_running_viewer(bridge: FakeBridge, tmp_path: Path) ->
 
 def write_rrd(path: Path, ticks: int = 200) -> None:
     """An .rrd of the fake bridge's values, recorded in-process (no zenoh)."""
-    r = rec_mod.Recorder(RIG, N, rec_mod.reading_names("stop", N), None, path, None)
+    r = rec_mod.Recorder(RIG, N, layout.reading_names("stop", N), None, path, None)
     prefix = f"canflock/{RIG}/"
     for k in range(ticks):
         th = angles(k) * 50.0
         t = bus_time(k)
-        r.ingest(prefix + "leader/state", zpayload.encode(Kind.LEADER, k, t, np.array([th[0], 0])))
+        r.ingest(prefix + "leader/state", telemetry.encode(Kind.LEADER, k, t, np.array([th[0], 0])))
         D = th[:, None] - th[None, :]
-        r.ingest(prefix + "sync/matrix", zpayload.encode(Kind.MATRIX, k, t, D))
+        r.ingest(prefix + "sync/matrix", telemetry.encode(Kind.MATRIX, k, t, D))
         for i in range(1, N + 1):
             state = np.array([th[i], 0.0, np.sin(k / 30 + i), 0.0])
-            r.ingest(prefix + zpayload.motor_key(i), zpayload.encode(Kind.MOTOR, k, t, state))
+            r.ingest(prefix + telemetry.motor_key(i), telemetry.encode(Kind.MOTOR, k, t, state))
         if k % 50 == 0:
             r.flush()
     r.close()
@@ -416,7 +418,7 @@ def test_snapshot_writes_a_png(tmp_path: Path) -> None:
     rrd, png = tmp_path / "in.rrd", tmp_path / "out.png"
     write_rrd(rrd)
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.nodes.commands.snapshot", str(rrd), str(png),
+        [sys.executable, "-m", "canflock.recording.snapshot", str(rrd), str(png),
          "--window-size", "800x600"],
         capture_output=True, text=True, check=False, timeout=120,
     )  # fmt: skip
@@ -428,7 +430,7 @@ def test_snapshot_writes_a_png(tmp_path: Path) -> None:
 
 
 def test_snapshot_usage_errors(tmp_path: Path) -> None:
-    from canflock.nodes.commands import snapshot
+    from canflock.cli import snapshot
 
     assert snapshot.main([str(tmp_path / "missing.rrd"), str(tmp_path / "x.png")]) == 2
     rrd = tmp_path / "a.rrd"
@@ -443,7 +445,7 @@ def test_snapshot_usage_errors(tmp_path: Path) -> None:
 def test_unreachable_zenoh_exits_2_with_one_line(tmp_path: Path) -> None:
     port = free_port()  # nobody listens there
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.nodes.commands.record", "--rig", RIG, "--followers",
+        [sys.executable, "-m", "canflock.cli.record", "--rig", RIG, "--followers",
          "4", "--connect", loopback(port), "--connect-timeout", "1", "--out",
          str(tmp_path / "x.rrd")],
         capture_output=True, text=True, check=False, timeout=60,
@@ -469,7 +471,7 @@ def test_unreachable_zenoh_exits_2_with_one_line(tmp_path: Path) -> None:
 def test_setup_errors_exit_2_before_zenoh(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
 ) -> None:
-    from canflock.nodes.commands import record
+    from canflock.cli import record
 
     argv = [a.replace("{tmp}", str(tmp_path)) for a in args]
     # an unreachable router: exit 2 must come from the check, not from waiting on zenoh
@@ -481,7 +483,7 @@ def test_setup_errors_exit_2_before_zenoh(
 
 
 def test_view_rejects_a_bad_viewer_url(capsys: pytest.CaptureFixture[str]) -> None:
-    from canflock.nodes.commands import view
+    from canflock.cli import view
 
     argv = ["--followers", "4", "--connect-viewer", "http://127.0.0.1:9876", "--connect-timeout",
             "0.01", "--connect", loopback(free_port())]  # fmt: skip
@@ -492,7 +494,7 @@ def test_view_rejects_a_bad_viewer_url(capsys: pytest.CaptureFixture[str]) -> No
 def test_view_without_a_display_says_so(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from canflock.nodes.commands import view
+    from canflock.cli import view
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -518,14 +520,14 @@ def test_sequence_accounting() -> None:
 
 
 def test_ingest_rejects_without_logging(tmp_path: Path) -> None:
-    r = rec_mod.Recorder(RIG, N, rec_mod.reading_names("stop", N), None, tmp_path / "a.rrd", None)
+    r = rec_mod.Recorder(RIG, N, layout.reading_names("stop", N), None, tmp_path / "a.rrd", None)
     p = f"canflock/{RIG}/"
-    good = zpayload.encode(Kind.LEADER, 0, T0, np.array([1.0, 2.0]))
+    good = telemetry.encode(Kind.LEADER, 0, T0, np.array([1.0, 2.0]))
     assert r.ingest(p + "leader/state", good)
     assert not r.ingest(p + "leader/state", good)  # duplicate
     assert not r.ingest(p + "motor/9/state", good)  # no follower 9
     assert not r.ingest("canflock/other/leader/state", good)  # another rig
-    nan = zpayload.encode(Kind.LEADER, 1, float("nan"), np.array([1.0, 2.0]))
+    nan = telemetry.encode(Kind.LEADER, 1, float("nan"), np.array([1.0, 2.0]))
     assert not r.ingest(p + "leader/state", nan)
     s = r.close()
     assert (s["logged"], s["duplicates"], s["unknown_key"], s["malformed"]) == (1, 1, 2, 1)
@@ -535,14 +537,14 @@ def test_ingest_rejects_without_logging(tmp_path: Path) -> None:
 def test_reading_names_match_the_metrics() -> None:
     theta = np.arange(N + 1, dtype=float)[:, None]
     for reading in ("stop", "wrap", "lead", "track"):
-        names = rec_mod.reading_names(reading, N)
+        names = layout.reading_names(reading, N)
         assert len(names) == sync_errors(theta, reading).shape[0]  # type: ignore[arg-type]
-    assert rec_mod.reading_names("lead", N)[-1] == "E_4 = theta_4 - theta_0"
+    assert layout.reading_names("lead", N)[-1] == "E_4 = theta_4 - theta_0"
     with pytest.raises(ValueError, match="unknown sync reading"):
-        rec_mod.reading_names("nope", N)
+        layout.reading_names("nope", N)
 
 
 def test_bus_time_to_nanoseconds_is_exact() -> None:
     t = np.array([T0, T0 + 0.5, 1.25])
-    ns = rec_mod.bus_time_ns(t).astype(np.int64)
+    ns = layout.bus_time_ns(t).astype(np.int64)
     assert ns.tolist() == [1_800_000_000_000_000_000, 1_800_000_000_500_000_000, 1_250_000_000]

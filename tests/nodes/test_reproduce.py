@@ -22,7 +22,7 @@ PAPER_FIGS = (
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("reproduce")
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.nodes.cli", "reproduce", "--out", str(folder)],
+        [sys.executable, "-m", "canflock.cli", "reproduce", "--out", str(folder)],
         check=False,
         capture_output=True,
         text=True,

@@ -12,11 +12,12 @@ import pytest
 
 from canflock.control.metrics import cost_J, sync_errors
 from canflock.control.simulate import Trajectory, simulate
-from canflock.nodes import reproduce as rp
-from canflock.nodes import scenario_file as sf
-from canflock.nodes.commands import snapshot as snap
-from canflock.nodes.recorder import COUNTERS, bus_time_ns, reading_names
-from canflock.nodes.reproduce_recording import record_trajectory, sample_indices
+from canflock.nodes.recorder import COUNTERS
+from canflock.recording import snapshot as snap
+from canflock.recording.layout import bus_time_ns, reading_names
+from canflock.rig import scenario_file as sf
+from canflock.studies.reproduce import runs as rp
+from canflock.studies.reproduce.recording import record_trajectory, sample_indices
 from tests.nodes.rrdio import read_rrd
 
 RATE_HZ = 100.0

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes import scenario_file as sf
+from canflock.rig import scenario_file as sf
 from canflock.sim_bus.config import BusConfig
 
 
@@ -64,7 +64,7 @@ def test_wrong_bus_or_network_settings(tmp_path: Path, text: str, key: str, reas
 
 def test_bus_analyze_command() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.nodes.cli", "bus", "analyze", "set-a", "--json"],
+        [sys.executable, "-m", "canflock.cli", "bus", "analyze", "set-a", "--json"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -79,7 +79,7 @@ def test_bus_analyze_command() -> None:
         [
             sys.executable,
             "-m",
-            "canflock.nodes.cli",
+            "canflock.cli",
             "bus",
             "analyze",
             "set-a",

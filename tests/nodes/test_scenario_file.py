@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from canflock.control.controllers import APF, APFSMC
-from canflock.nodes import scenario_file as sf
+from canflock.rig import scenario_file as sf
 
 
 def test_every_preset_loads_and_matches_its_set() -> None:

@@ -18,13 +18,13 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes import scenario_file as sf
-from canflock.nodes.commands.supervise import SuperviseConfig, supervise
+from canflock.cli.supervise import SuperviseConfig, supervise
 from canflock.protocol import ids
 from canflock.protocol.ids import MotorStatus
+from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 NAMES = {ids.LEADER_NODE: "leader"} | {i: f"motor-{i}" for i in range(1, 5)}
 
 

@@ -28,12 +28,12 @@ import pytest
 import trustme
 import zenoh
 
-from canflock.nodes import scenario_file
 from canflock.nodes.zsession import ZenohSetupError, free_port, loopback, open_session
+from canflock.rig import scenario_file
 from tests.nodes.rrdio import read_rrd
 from tests.nodes.test_listening import TCP_LISTEN, _address, _socket_inodes, _tree
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 FOLLOWERS = (1, 2)
 RIG = "tls"
 NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}

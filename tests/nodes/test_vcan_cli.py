@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes.cli import main
+from canflock.cli.main import main
 from canflock.sim_bus import vcan
 from canflock.sim_bus.vcan import VcanError, VcanResult, socketcan_available
 
-CANFLOCK = [sys.executable, "-m", "canflock.nodes.cli"]
+CANFLOCK = [sys.executable, "-m", "canflock.cli"]
 NO_CAN = not socketcan_available()
 REAL_VCAN_UP = vcan.vcan_up
 TEST_IF = "cfltest0"  # never vcan0: a developer's own interface stays untouched

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes import vm
+from canflock.host import vm
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def kernel_tree(root: Path, releases: dict[str, bool]) -> tuple[Path, Path]:

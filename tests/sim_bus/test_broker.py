@@ -18,7 +18,7 @@ import pytest
 
 from canflock.sim_bus.client import SimBus
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def wait_for(predicate: object, timeout: float = 10.0) -> None:

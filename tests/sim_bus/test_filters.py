@@ -23,7 +23,7 @@ from canflock.sim_bus import wire
 from canflock.sim_bus.broker import EXT_KEY, ClientConn
 from canflock.sim_bus.client import MATCH_NOTHING, SimBus, broker_filters
 
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 MOTOR = [{"can_id": 0x080, "can_mask": 0x7FF}, {"can_id": 0x020, "can_mask": 0x7FF}]
 SUPERVISOR = [{"can_id": 0x700, "can_mask": 0x700}, {"can_id": 0x080, "can_mask": 0x780}]
 

@@ -36,7 +36,7 @@ from canflock.sim_bus.config import BusConfig
 from tests.fuzzing import garbage, mutations
 
 DEADLINE_S = 20.0  # generous: a loaded 2-core machine; a hang fails, slowness does not
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 GOOD_TX, GOOD_RX = "good-sender-0", "good-receiver-0"  # names no fuzzed request will hit
 
 # --- valid records and bodies ------------------------------------------------------------------

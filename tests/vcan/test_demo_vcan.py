@@ -28,7 +28,7 @@ from canflock.protocol.codec import codec
 from canflock.protocol.e2e import e2e_crc
 
 pytestmark = pytest.mark.vcan
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 DBC = Path(__file__).resolve().parents[2] / "protocol" / "canflock.dbc"
 RATE = [
     "--set", "rates.control_hz=100",

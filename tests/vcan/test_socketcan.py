@@ -17,7 +17,7 @@ from canflock.protocol.codec import codec
 from canflock.sim_bus.url import open_bus
 
 pytestmark = pytest.mark.vcan
-CLI = [sys.executable, "-m", "canflock.nodes.cli"]
+CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 def test_frames_cross_between_two_sockets_with_kernel_timestamps() -> None:

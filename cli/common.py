@@ -1,0 +1,140 @@
+"""Helpers shared by subcommands: loading a scenario with clear errors, progress bars."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from canflock.control.scenario import Scenario
+    from canflock.rig.rig import Rig
+
+
+class UsageError(Exception):
+    """Wrong input from the user: printed as one line, exit code 2."""
+
+
+def add_scenario_args(parser: argparse.ArgumentParser) -> None:
+    """The scenario positional argument and --set overrides."""
+    from canflock.rig import presets
+
+    names = ", ".join(presets.names())
+    parser.add_argument("scenario", help=f"a scenario TOML file or a preset name ({names})")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one scenario key, TOML syntax (repeatable), e.g. --set controller.k2=30",
+    )
+
+
+def load_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario named by the arguments, or UsageError with the file, key and reason.
+
+    The whole file is checked ([bus], [network] and [leader] too), as every command does."""
+    return load_rig(args).scenario
+
+
+def fail_usage(exc: UsageError) -> int:
+    """Print a usage error and return exit code 2."""
+    print(f"canflock: {exc}", file=sys.stderr)
+    return 2
+
+
+def check_output_dir(path: Path, option: str) -> None:
+    """UsageError unless ``path`` is a folder or can be created as one; creates nothing.
+
+    Commands check their output paths with this (or ``check_output_file``) before they start
+    anything, so a bad path costs no run."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: is a file, not a folder")
+    _check_parents(path, option)
+
+
+def check_output_file(path: Path, option: str) -> None:
+    """UsageError unless ``path`` can be written as a file (missing folders may be created)."""
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder, not a file")
+    _check_parents(path, option)
+
+
+def _check_parents(path: Path, option: str) -> None:
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: cannot be created: {parent} is a file, not a folder")
+
+
+def check_bus_url(url: str, option: str = "--bus") -> None:
+    """UsageError unless ``url`` is a well-formed bus URL (``canflock.sim_bus.url``)."""
+    from canflock.sim_bus.url import BusUrlError, parse_url
+
+    try:
+        parse_url(url)
+    except BusUrlError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def run_node(main: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """``main(args)`` of a node process (leader, motor, bridge, gateway) after the checks they
+    share: --bus well-formed and --out a folder that can be created; else exit code 2 before
+    the node joins a bus or zenoh."""
+    try:
+        if args.bus is not None:
+            check_bus_url(args.bus)
+        if args.out is not None:
+            check_output_dir(args.out, "--out")
+    except UsageError as exc:
+        return fail_usage(exc)
+    return main(args)
+
+
+@contextmanager
+def progress_bar(total: int, description: str) -> Iterator[object]:
+    """A rich progress bar on stderr; yields ``advance(label, n)``."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+        disable=not console.is_terminal,
+    ) as bar:
+        task = bar.add_task(description, total=total)
+
+        def advance(label: str, n: int) -> None:
+            bar.update(task, advance=n, description=label)
+
+        yield advance
+
+
+def load_rig(args: argparse.Namespace) -> Rig:
+    """The whole rig (scenario, bus, network) named by the arguments, or UsageError."""
+    from canflock.rig import scenario_file
+
+    try:
+        return scenario_file.load_rig(args.scenario, args.overrides)
+    except scenario_file.ScenarioFileError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def load_rig_or_default(source: str | None) -> Rig:
+    """The rig of a scenario file or preset; the default rig (set A) when source is None."""
+    from canflock.rig import scenario_file
+
+    try:
+        return scenario_file.load_rig(source or "set-a")
+    except scenario_file.ScenarioFileError as exc:
+        raise UsageError(str(exc)) from None

@@ -1,0 +1,208 @@
+"""``canflock demo``: the multi-process demo (the README's main command)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "demo", help="run the whole rig: bus, leader and every motor as separate processes",
+        description="Start the simulated CAN bus (or use --bus socketcan:vcan0), the leader and "
+        "one process per motor, and a zenoh router, the bridge (synchronization state over "
+        "zenoh) and the rerun recorder; wait for every heartbeat, start the reference, run for the "
+        "scenario's duration (or --duration, or until Ctrl-C), stop everything cleanly and "
+        "leave in the run folder: the candump log of the whole bus, each node's statistics and "
+        "samples, and a summary (J and convergence against the lockstep simulator, reference "
+        "latency per follower, loop lateness, frames lost or rejected, bus load), demo.rrd and "
+        "its screenshot demo.png. Exits "
+        "non-zero if a node died or missed the start.",
+    )  # fmt: skip
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default="set-a",
+        help="scenario file or preset (default: set-a, Experiment 2 with set A)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (repeatable), e.g. --set controller.k2=30",
+    )
+    p.add_argument("--bus", help="use this bus instead of a simulated one (socketcan:vcan0)")
+    p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
+    p.add_argument("--motors", type=int, help="scale the rig to N followers")
+    p.add_argument("--out", type=Path, help="run folder (default: runs/<timestamp>)")
+    p.add_argument(
+        "--view",
+        nargs="?",
+        const="spawn",
+        metavar="URL",
+        help="show the run live in rerun: a viewer started on 127.0.0.1 (needs a display), or "
+        "the running viewer at URL, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
+    p.add_argument(
+        "--no-zenoh",
+        action="store_true",
+        help="no bridge and no recorder (no demo.rrd): only the CAN rig",
+    )
+    p.set_defaults(func=_run)
+
+
+def _check_view(args: argparse.Namespace) -> None:
+    """UsageError for a --view that cannot work, before anything starts."""
+    from canflock.cli.common import UsageError
+    from canflock.recording.viewer import ViewerError, check_display, check_viewer_url
+
+    if args.no_zenoh:
+        raise UsageError("--view needs the bridge and the recorder: drop --no-zenoh")
+    try:
+        check_display() if args.view == "spawn" else check_viewer_url(args.view)
+    except ViewerError as exc:
+        why = str(exc).replace("--connect-viewer URL", "--view URL")
+        raise UsageError(f"--view: {why}") from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from canflock.cli.common import (
+        UsageError,
+        check_bus_url,
+        check_output_dir,
+        fail_usage,
+    )
+    from canflock.nodes.supervisor import run_demo
+    from canflock.rig import scenario_file
+
+    console = Console(stderr=True)
+    try:
+        label, data = scenario_file.load_raw(args.scenario)
+        if args.overrides:
+            data = scenario_file.apply_overrides(data, args.overrides)
+        if args.motors is not None:
+            data = scenario_file.scale_followers(data, args.motors)
+        if args.duration is not None:
+            if not args.duration > 0:
+                raise UsageError(f"--duration: must be > 0 (got {args.duration})")
+            data.setdefault("scenario", {})["duration_s"] = float(args.duration)
+        rig = scenario_file.rig_from_dict(data, label)
+        if rig.network.gateway_hop and (args.no_zenoh or args.bus is not None):
+            raise UsageError(
+                "network.gateway_hop: the followers' segment is joined over zenoh by gateways "
+                "on the simulated bus: drop --no-zenoh and --bus"
+            )
+        if args.view is not None:
+            _check_view(args)
+        if args.bus is not None:
+            check_bus_url(args.bus)
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        run = args.out or Path("runs") / f"demo-{stamp}"
+        check_output_dir(run, "--out")
+    except scenario_file.ScenarioFileError as exc:
+        return fail_usage(UsageError(str(exc)))
+    except (UsageError, ValueError) as exc:
+        return fail_usage(UsageError(str(exc)))
+    try:
+        run.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return fail_usage(UsageError(f"--out {run}: cannot be created: {exc.strerror or exc}"))
+    stopping = {"flag": False}
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    console.print(
+        f"canflock demo: {rig.scenario.name}, {rig.scenario.n} followers, "
+        f"{rig.scenario.duration_s:g} s, run folder {run}"
+    )
+    with console.status("starting") as live:
+        result = run_demo(
+            rig, data, run, args.bus, None, status=live.update,
+            stop_flag=lambda: stopping["flag"], zenoh=not args.no_zenoh, view=args.view,
+        )  # fmt: skip
+    _print_summary(console, result)
+    return result.exit_code
+
+
+def _print_summary(console: object, result: object) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from canflock.nodes.supervisor import DemoResult
+
+    assert isinstance(console, Console) and isinstance(result, DemoResult)
+    if result.missed_start:
+        console.print(
+            f"[red]missed the start: {', '.join(result.missed_start)}[/red] "
+            f"(see {result.run / 'logs'})"
+        )
+    for name, why in result.dead.items():
+        console.print(f"[red]{name} died: {why}[/red]")
+    for warning in result.warnings:
+        console.print(f"[yellow]warning: {warning}[/yellow]")
+    s = result.summary
+    if not s:
+        return
+    m = s.get("metrics")
+    if m:
+        d, lk = m["demo"], m["lockstep"]
+        console.print(
+            f"J ({d['sync_reading']}, {d['horizon_s']:.2f} s): demo {d['J']:.5f}, lockstep "
+            f"{lk['J']:.5f}, ratio {m['J_ratio']:.3f}"
+        )
+    table = Table(title="per node")
+    for col in (
+        "node",
+        "status",
+        "loop p99 (us)",
+        "overruns",
+        "ref latency p50/p99/max (us)",
+        "frames rx",
+        "rejected",
+        "lost",
+    ):
+        table.add_column(col)
+    for name, st in s["nodes"].items():
+        if not st:
+            table.add_row(name, "no statistics (died?)", "", "", "", "", "", "")
+            continue
+        loop = st.get("loop") or {}
+        lat = s["latency_s"].get(name, {}).get("reference", {})
+        lat_txt = (
+            f"{lat['p50'] * 1e6:.0f}/{lat['p99'] * 1e6:.0f}/{lat['max'] * 1e6:.0f}"
+            if lat.get("p50") is not None
+            else "-"
+        )
+        fr = st["frames"]
+        p99 = loop.get("lateness_p99_s")
+        table.add_row(
+            name,
+            str(st.get("final_status", "")),
+            f"{p99 * 1e6:.0f}" if p99 is not None else "-",
+            str(loop.get("overruns", "-")),
+            lat_txt,
+            str(fr["received"]),
+            str(sum(fr["rejected"].values())),
+            str(fr["lost"]),
+        )
+    console.print(table)
+    bus = s.get("bus")
+    if bus:
+        console.print(
+            f"bus: {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
+            f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
+        )
+    extra = "".join(f", {f}" for f in ("demo.rrd", "demo.png") if (result.run / f).exists())
+    console.print(f"run folder: {result.run} (bus.log, nodes/, summary.json{extra})")
+    print("", file=sys.stderr)

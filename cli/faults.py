@@ -1,0 +1,151 @@
+"""``canflock faults``: the fault campaign (see ``canflock.studies.faults.campaign``)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from canflock.rig.rig import Rig
+    from canflock.studies.faults.campaign import Fault
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "faults",
+        help="the fault campaign: one demo run per fault, detection and outcome checked",
+        description="Run the demo once per fault (kill -9 of every node and service, a frozen "
+        "leader and follower, bus loss bursts, error-frame storms, a babbling node, bus-off, "
+        "the zenoh router and the bridge restarted, a full disk), record what detects each "
+        "fault and how fast (against its design bound, in heartbeat periods), check the "
+        "outcome (who stops, who recovers, every file of the run folder reads back) and what "
+        "data was lost. Writes faults.md (the table), faults.json and one run folder per fault. "
+        "Exits 0 when every fault had its expected outcome, 1 otherwise, 2 on bad usage. "
+        "The disk-full fault mounts a small tmpfs and needs root (--only to leave it out).",
+    )
+    p.add_argument(
+        "scenario", nargs="?", default="set-a", help="scenario file or preset (default: set-a)"
+    )
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key (repeatable)")  # fmt: skip
+    p.add_argument("--motors", type=int, default=2, help="followers in the rig (default: 2)")
+    p.add_argument("--rate", type=float, default=RATE_HZ, metavar="HZ",
+                   help=f"control and reference rate (default: {RATE_HZ:g} Hz, half the demo's: "
+                   "a shared 2-core host keeps real time; no fault depends on it)")  # fmt: skip
+    p.add_argument("--only", action="append", metavar="FAULT",
+                   help="run only this fault (repeatable; see --list)")  # fmt: skip
+    p.add_argument("--list", action="store_true", help="list the faults and exit")
+    p.add_argument("--out", type=Path, help="campaign folder (default: runs/faults-<timestamp>)")
+    p.set_defaults(func=_run)
+
+
+RATE_HZ = 500.0
+OVERLOAD = 0.25  # a run in which a node overran this share of its periods did not keep real time
+
+
+def _run(args: argparse.Namespace) -> int:
+    from canflock.cli.common import UsageError, fail_usage
+    from canflock.rig import scenario_file
+    from canflock.studies.faults.campaign import campaign, mount_tmpfs, select
+
+    try:
+        if not 1 <= args.motors <= 8:
+            raise UsageError(f"--motors: 1..8 followers (got {args.motors})")
+        if not 50 <= args.rate <= 2000:
+            raise UsageError(f"--rate: 50..2000 Hz (got {args.rate:g})")
+        label, data = scenario_file.load_raw(args.scenario)
+        overrides = [f"rates.control_hz={args.rate:g}", *args.overrides]
+        data = scenario_file.apply_overrides(data, overrides)
+        data = scenario_file.scale_followers(data, args.motors)
+        rig = scenario_file.rig_from_dict(data, label)
+        if rig.network.gateway_hop:
+            raise UsageError("network.gateway_hop: the campaign runs the one-segment rig")
+        faults = select(campaign(rig.scenario.n), args.only)
+    except scenario_file.ScenarioFileError as exc:
+        return fail_usage(UsageError(str(exc)))
+    except UsageError as exc:
+        return fail_usage(exc)
+    except ValueError as exc:
+        return fail_usage(UsageError(str(exc)))
+    if args.list:
+        for f in faults:
+            print(f"{f.name:18s} {f.title}")
+        return 0
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or Path("runs") / f"faults-{stamp}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if any(f.tmpfs_bytes for f in faults):  # fail now, not after the other faults ran
+            probe = out / ".tmpfs-probe"
+            mount_tmpfs(probe, 1 << 20)
+            import subprocess
+
+            subprocess.run(["umount", str(probe)], check=False, capture_output=True)
+            probe.rmdir()
+    except OSError as exc:
+        return fail_usage(UsageError(f"cannot create the campaign folder {out}: {exc}"))
+    except RuntimeError as exc:
+        return fail_usage(UsageError(f"{exc} (or leave it out: --only ...)"))
+    return campaign_main(faults, rig, data, out)
+
+
+def overload(run: Path) -> str | None:
+    """Which node of a run did not keep real time (overran > OVERLOAD of its periods)."""
+    worst = None
+    for p in sorted((run / "nodes").glob("*.json")):
+        try:
+            share = json.loads(p.read_text()).get("loop", {}).get("overrun_share") or 0.0
+        except (ValueError, OSError, AttributeError):
+            continue
+        if share > OVERLOAD and (worst is None or share > worst[1]):
+            worst = (p.stem, share)
+    return None if worst is None else f"{worst[0]} overran {100 * worst[1]:.0f} % of its periods"
+
+
+def campaign_main(faults: list[Fault], rig: Rig, data: dict[str, Any], out: Path) -> int:
+    from canflock.studies.faults.campaign import run_fault
+    from canflock.studies.faults.check import judge, table_markdown
+
+    rows = []
+    hb = rig.network.heartbeat_ms / 1000.0
+    for k, fault in enumerate(faults, 1):
+        print(f"[{k}/{len(faults)}] {fault.name}: {fault.title} ...", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        fr = run_fault(fault, rig, data, out)
+        row = judge(fr, rig)
+        busy = overload(fr.run)
+        if not row.ok and busy is not None:  # the host, not the rig, may have failed it: once more
+            print(f"      failed on an overloaded host ({busy}): once more", file=sys.stderr)
+            fr = run_fault(fault, rig, data, out)
+            row = judge(fr, rig)
+            row.figures["rerun"] = f"the first run failed on an overloaded host ({busy})"
+        rows.append(row)
+        verdict = "ok" if row.ok else "FAILED: " + "; ".join(row.failures)
+        dets = ", ".join(
+            f"{d.kind} {'-' if d.measured_s is None else f'{d.measured_s * 1e3:.0f} ms'}"
+            for d in row.detections
+        )
+        print(
+            f"      {verdict} ({time.monotonic() - t0:.0f} s) | {dets} | {row.data_lost}",
+            file=sys.stderr,
+            flush=True,
+        )
+    md = (
+        f"# Fault campaign: {rig.scenario.name}, {rig.scenario.n} followers, heartbeat "
+        f"T = {hb * 1e3:.0f} ms\n\n" + table_markdown(rows, hb)
+    )
+    (out / "faults.md").write_text(md)
+    (out / "faults.json").write_text(json.dumps([r.as_dict() for r in rows], indent=1, default=str))
+    print(md)
+    failed = [r.name for r in rows if not r.ok]
+    print(
+        f"canflock faults: {len(rows) - len(failed)}/{len(rows)} faults had their expected "
+        f"outcome{'; failed: ' + ', '.join(failed) if failed else ''}; {out}/faults.md",
+        file=sys.stderr,
+    )
+    return 1 if failed else 0

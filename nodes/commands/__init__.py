@@ -1,1 +1,0 @@
-"""One module per `canflock` subcommand, each with add_subparser()."""

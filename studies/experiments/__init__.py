@@ -1,0 +1,1 @@
+"""Sweeps: how the network changes synchronization (``canflock experiment``)."""

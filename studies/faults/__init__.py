@@ -1,0 +1,1 @@
+"""The fault campaign on the real rig (``canflock faults``)."""

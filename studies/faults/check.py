@@ -1,0 +1,471 @@
+"""The fault campaign's judgement: from a ``FaultRun`` (what the watch saw and the run folder it
+left) to one row of the table: detections with their bound and measured delay, the outcome
+checks, and the account of data lost.
+
+"Data lost" counts what the receivers missed: reference frames a follower never got (its E2E
+counter gaps), split into those inside the fault's window (the frames the fault destroyed) and
+outside it (which must be none), samples the recorder missed (sequence gaps), lines missing
+from the bus log. Every file left in the run folder must read back completely.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from canflock.protocol.codec import codec
+from canflock.protocol.ids import REFERENCE_ID, MotorStatus
+from canflock.rig.rig import Rig
+from canflock.studies.faults.campaign import (
+    LOSS_PERIODS,
+    MONITOR_S,
+    POLL_S,
+    SCHED_SLACK_S,
+    ZENOH_LEASE_S,
+    FaultRun,
+)
+
+WINDOW_SLACK_S = 0.1  # frames missed this long after the fault ended still count as its own
+
+
+@dataclass
+class Detection:
+    kind: str  # e.g. "heartbeat lost:leader"
+    bound_s: float
+    measured_s: float | None  # None: not seen
+
+    @property
+    def ok(self) -> bool:
+        return self.measured_s is not None
+
+
+@dataclass
+class Row:
+    """One fault's line of the campaign table."""
+
+    name: str
+    title: str
+    detections: list[Detection]
+    outcome: str
+    failures: list[str] = field(default_factory=list)
+    data_lost: str = ""
+    figures: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "fault": self.name,
+            "title": self.title,
+            "ok": self.ok,
+            "detections": [vars(d) for d in self.detections],
+            "outcome": self.outcome,
+            "failures": self.failures,
+            "data_lost": self.data_lost,
+            "figures": self.figures,
+        }
+
+
+def bound_s(kind: str, rig: Rig) -> float:
+    """The design bound of a detection (from the fault, or its end for ``... back``)."""
+    hb = rig.network.heartbeat_ms / 1000.0
+    ref = 1.0 / rig.reference_hz
+    dt = rig.scenario.dt
+    what = kind.split(":", 1)[0]
+    seen = POLL_S + SCHED_SLACK_S  # the supervisor's next pass, late by up to the slack
+    return {
+        # the last heartbeat left up to one period before the fault; then LOSS_PERIODS of
+        # silence; then the supervisor's next pass
+        "heartbeat lost": LOSS_PERIODS * hb + seen,
+        "heartbeat back": hb + seen,
+        # the last reference up to one reference period before the fault, extrapolation, the
+        # follower's next tick
+        "reference timeout": ref + rig.network.extrapolate_s + dt,
+        "EMCY safe stop": ref + rig.network.extrapolate_s + dt + 0.001,
+        # from SIGCONT / the fault's end: the sender is scheduled again, then the next
+        # reference and the follower's next tick
+        "EMCY resumed": ref + dt + 0.001 + SCHED_SLACK_S,
+        "presence lost": ZENOH_LEASE_S,  # a closed link is seen at once; a hung peer by lease
+        "presence back": ZENOH_LEASE_S,
+        "bus lost": seen,  # the next receive after the socket closed
+        "error frames": MONITOR_S + seen,  # the next look at the segment's counters
+        "bus off": MONITOR_S + seen,
+    }[what]
+
+
+# -- the run folder -----------------------------------------------------------------------------
+
+
+def load_json(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def recorder_stats(run: Path) -> dict[str, Any] | None:
+    """The recorder's final counters: the last JSON line of its log."""
+    log = run / "logs" / "recorder.log"
+    if not log.exists():
+        return None
+    for line in reversed(log.read_text(errors="replace").splitlines()):
+        if line.startswith("{"):
+            try:
+                out: dict[str, Any] = json.loads(line)
+                return out
+            except ValueError:
+                return None
+    return None
+
+
+def read_bus_log(path: Path) -> tuple[int, str | None]:
+    """Frames in a candump log and the first problem (None: every line is a frame)."""
+    if not path.exists():
+        return 0, "no bus.log"
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    if lines and lines[-1] == b"":
+        lines.pop()
+    problem = "the last line is cut" if data[-1:] not in (b"\n", b"") else None
+    n = 0
+    try:
+        for _ in can.CanutilsLogReader(path):
+            n += 1
+    except Exception as exc:
+        problem = f"line {n + 1}: {exc}"
+    if problem is None and n != len(lines):
+        problem = f"{len(lines) - n} lines are no frames"
+    return n, problem
+
+
+def check_rrd(path: Path, complete: bool) -> str | None:
+    """None when the .rrd reads back (complete: ``rerun rrd verify``; else every message up to
+    the end decodes, as after a kill -9), else what is wrong."""
+    from canflock.recording.viewer import rerun_binary
+
+    if not path.exists():
+        return f"no {path.name}"
+    binary = rerun_binary()
+    if binary is None:
+        return "no rerun binary to check the recording"
+    cmd = [binary, "rrd", "verify", str(path)] if complete else [binary, "rrd", "stats", str(path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    if done.returncode != 0:
+        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
+        return f"{path.name}: rerun rrd {cmd[2]} failed: {tail[0][:160]}"
+    return None
+
+
+def tracebacks(run: Path) -> list[str]:
+    """Logs with a Python traceback (a crash is never an acceptable outcome)."""
+    logs = run / "logs"
+    if not logs.is_dir():
+        return []
+    return [p.stem for p in sorted(logs.glob("*.log")) if b"Traceback" in p.read_bytes()]
+
+
+@dataclass
+class Follower:
+    name: str
+    stats: dict[str, Any] | None
+    arrays: dict[str, np.ndarray] | None
+
+    def status_at(self, t_bus: float) -> str | None:
+        """The follower's status in its last period before bus time ``t_bus`` (RUNNING also
+        for EXTRAPOLATING: running on an extrapolated reference), None without samples."""
+        if self.arrays is None or not np.isfinite(self.arrays["t0"][0]):
+            return None
+        t = self.arrays["t0"][0] + self.arrays["sample_t"]
+        k = np.searchsorted(t, t_bus) - 1
+        if k < 0:
+            return None
+        st = MotorStatus(int(self.arrays["sample_status"][k]))
+        return MotorStatus.RUNNING.name if st == MotorStatus.EXTRAPOLATING else st.name
+
+
+def followers(run: Path, n: int) -> list[Follower]:
+    out = []
+    for i in range(1, n + 1):
+        name = f"motor-{i}"
+        stats = load_json(run / "nodes" / f"{name}.json")
+        npz = run / "nodes" / f"{name}.npz"
+        arrays = None
+        if npz.exists():
+            try:
+                with np.load(npz) as z:
+                    arrays = {k: z[k] for k in z.files}
+            except Exception:
+                arrays = None
+        out.append(Follower(name, stats, arrays))
+    return out
+
+
+def first_safe_stop(f: Follower, after: float) -> float | None:
+    """Bus time of the follower's first safe-stop period at or after ``after``."""
+    if f.arrays is None or not np.isfinite(f.arrays["t0"][0]):
+        return None
+    t = f.arrays["t0"][0] + f.arrays["sample_t"]
+    hit = np.nonzero((f.arrays["sample_status"] == MotorStatus.SAFE_STOP) & (t >= after))[0]
+    return float(t[hit[0]]) if hit.size else None
+
+
+def reference_gaps(f: Follower, window: tuple[float, float]) -> tuple[int, int]:
+    """Reference frames the follower missed (E2E counter gaps, 8-bit counter): inside the
+    fault's window and outside it."""
+    if f.arrays is None or f.arrays["rx_counter"].size < 2:
+        return 0, 0
+    return counter_gaps(f.arrays["rx_counter"], f.arrays["rx_rx_timestamp"], window)
+
+
+def counter_gaps(counters: Any, ts: Any, window: tuple[float, float]) -> tuple[int, int]:
+    """Frames missing from a sequence of 8-bit E2E counters received at times ``ts``: those
+    whose gap overlaps ``window`` and the others."""
+    c: np.ndarray = np.asarray(counters, dtype=np.int64)
+    missed = (np.diff(c) - 1) % 256
+    t = np.asarray(ts, dtype=float)
+    inside = (t[1:] >= window[0]) & (t[:-1] <= window[1])
+    return int(missed[inside].sum()), int(missed[~inside].sum())
+
+
+def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, int]:
+    """Reference frames missing from the bus log (E2E counter gaps): the bus lost them for
+    every receiver, or never carried them. Inside the fault's window and outside it."""
+    if not path.exists():
+        return 0, 0
+    msg = codec().by_id(REFERENCE_ID)
+    counters, ts = [], []
+    try:
+        for m in can.CanutilsLogReader(path):
+            if m.arbitration_id == REFERENCE_ID and len(m.data) == msg.length:
+                counters.append(msg.decode(bytes(m.data)).counter)
+                ts.append(m.timestamp)
+    except Exception:
+        pass  # a cut last line: the frames before it count
+    return counter_gaps(counters, ts, window) if len(counters) > 1 else (0, 0)
+
+
+# -- judging one run ----------------------------------------------------------------------------
+
+
+def judge(fr: FaultRun, rig: Rig) -> Row:
+    """The table row of one fault run (see the module docstring)."""
+    f, obs, run = fr.fault, fr.obs, fr.run
+    hb = rig.network.heartbeat_ms / 1000.0
+    motors = followers(run, rig.scenario.n)
+    row = Row(f.name, f.title, [], "")
+    if fr.error:
+        row.failures.append(f"the run failed: {fr.error}")
+    row.failures += obs.notes if f.outcome != "disk_full" else []
+    if obs.injected_at is None:
+        row.failures.append("the fault was never injected (the run ended first)")
+        return row
+    t_inj = obs.injected_at
+    t_end = obs.restored_at if obs.restored_at is not None else t_inj
+    for kind in f.expect:
+        what, _, who = kind.partition(":")
+        since = t_end if what.endswith(("back", "resumed")) else t_inj
+        if what == "reference timeout":
+            m = next((x for x in motors if x.name == who), None)
+            seen = first_safe_stop(m, t_inj) if m is not None else None
+        else:
+            seen = obs.first(kind, since)
+        row.detections.append(
+            Detection(kind, bound_s(kind, rig), None if seen is None else max(0.0, seen - since))
+        )
+    for d in row.detections:
+        if not d.ok:
+            row.failures.append(f"not detected: {d.kind}")
+    # -- outcome
+    alive = [m for m in motors if m.name != f.target]
+    # the state of the rig just before the stop command (after it the leader falls silent)
+    t_stop = (obs.stopped_at or math.inf) - 0.05
+    finals = {m.name: m.status_at(t_stop) for m in motors}
+    for name in tracebacks(run):
+        row.failures.append(f"{name} crashed (traceback in logs/{name}.log)")
+    for m in motors:
+        if m.arrays is not None and not np.all(np.isfinite(m.arrays["sample_u"])):
+            row.failures.append(f"{m.name}: a non-finite control effort")
+    rec = recorder_stats(run)
+    killed_recorder = f.target == "recorder"
+    bad_rrd = None
+    if f.zenoh and f.outcome != "disk_full":
+        bad_rrd = check_rrd(run / "demo.rrd", complete=not killed_recorder)
+    if bad_rrd:
+        row.failures.append(bad_rrd)
+    outcome = f.outcome
+    if outcome == "followers_safe_stop":
+        want = {m.name: MotorStatus.SAFE_STOP.name for m in alive}
+        row.outcome = "every follower brought its motor to a safe stop"
+    elif outcome == "bus_gone":
+        want = {m.name: MotorStatus.SAFE_STOP.name for m in alive}
+        row.outcome = "every node lost the bus; every follower safe-stopped on its own timer"
+    elif outcome == "others_run":
+        want = {m.name: MotorStatus.RUNNING.name for m in alive}
+        row.outcome = f"the other followers kept running; {f.target} reported dead"
+    else:
+        want = {m.name: MotorStatus.RUNNING.name for m in motors}
+        row.outcome = {
+            "rig_runs": "the CAN rig ran on; the recording stops at the kill",
+            "rig_runs_partial_rrd": "the CAN rig ran on; the recording reads up to the kill",
+            "all_recover": "detected, then every node recovered and ran to the end",
+            "rig_runs_zenoh_gap": "the CAN rig ran on; the recording has a counted gap",
+            "disk_full": "the rig ran to the end; writes refused with a clear error",
+        }[outcome]
+    if outcome == "disk_full":  # no samples to look at (the disk refused them): heartbeats
+        want = {}
+        lost = sorted({k.split(":", 1)[1] for _, k in obs.events if k.startswith("heartbeat lost")})
+        if lost:
+            row.failures.append(f"heartbeats lost on a full disk: {', '.join(lost)}")
+    for name, state in want.items():
+        if finals.get(name) != state:
+            row.failures.append(f"{name} was {finals.get(name) or 'without samples'} at the end")
+    if outcome == "rig_runs_zenoh_gap" and rec is not None and rec["missed"] + rec["restarts"] == 0:
+        row.failures.append("the recorder counted no gap and no restart")
+    if outcome == "disk_full":
+        row.failures += disk_full_checks(run, fr.warnings)
+    # -- data lost
+    window = (t_inj, t_end + WINDOW_SLACK_S)
+    if (f.target == "leader" and f.restore_s is None) or f.target == "broker":
+        window = (t_inj, math.inf)  # nothing comes back: everything after is the fault's
+    inside = outside = refused = 0
+    for m in alive:
+        i, o = reference_gaps(m, window)
+        inside, outside = inside + i, outside + o
+        if m.stats is not None:
+            refused += sum(m.stats["frames"]["rejected"].values())
+    bus = load_json(run / "bus.json")
+    logged, log_problem = read_bus_log(run / "bus.log")
+    bus_frames = bus["bus"]["frames"] if bus else None
+    wire_in, wire_out = wire_reference_gaps(run / "bus.log", window)
+    parts = [f"refs missed: {inside} in the fault, {outside} outside"]
+    if outside:
+        parts[0] += f" ({refused} refused by the followers as late or bad, counted)"
+    parts.append(f"refs the bus never carried: {wire_in} in the fault, {wire_out} outside")
+    if bus and bus["bus"]["lost_frames"]:
+        parts.append(f"bus dropped {bus['bus']['lost_frames']}")
+    zenoh_lost = samples_lost(run, rec)
+    if zenoh_lost is not None:
+        parts.append(f"recorder missed {zenoh_lost} samples")
+    if rec is not None and rec["restarts"]:
+        parts.append(f"the recorder saw the bridge restart ({rec['restarts']} keys)")
+    if bus_frames is None and logged:
+        parts.append(f"bus.log {logged} frames, to the fault")
+    if bus_frames is not None and f.outcome != "disk_full":
+        parts.append(f"bus.log {logged}/{bus_frames - bus['bus']['lost_frames']}")
+    row.data_lost = "; ".join(parts)
+    # outside the fault the bus must have carried every reference, and a follower may miss
+    # one only by refusing it (counted: late on an overloaded host, or bad)
+    whole_log = f.target != "broker" and f.outcome != "disk_full"
+    if wire_out and whole_log:
+        row.failures.append(f"{wire_out} reference frames lost on the bus outside the fault")
+    if outside > refused:
+        row.failures.append(f"{outside - refused} reference frames lost outside the fault")
+    if log_problem and f.outcome != "disk_full" and f.target != "broker":
+        row.failures.append(f"bus.log: {log_problem}")
+    if f.target == "broker" and log_problem and "cut" not in log_problem:
+        row.failures.append(f"bus.log: {log_problem}")
+    # the log is a receiver too: a frame lost for every receiver is not in it
+    on_wire = None if bus is None else bus_frames - bus["bus"]["lost_frames"]
+    if on_wire is not None and logged != on_wire and f.outcome != "disk_full":
+        row.failures.append(f"bus.log has {logged} of the {on_wire} frames received")
+    row.figures = {
+        "hb_period_s": hb,
+        "finals": finals,
+        "refs_missed_in_fault": inside,
+        "refs_missed_outside": outside,
+        "refs_refused": refused,
+        "refs_not_on_the_bus": [wire_in, wire_out],
+        "recorder": None if rec is None else {k: rec[k] for k in ("logged", "missed", "restarts")},
+        "samples_lost": zenoh_lost,
+        "bus_log_frames": logged,
+        "bus_frames": bus_frames,
+        "dead": fr.dead,
+        "warnings": fr.warnings,
+        "events": [(round(t - t_inj, 6), k) for t, k in obs.events],
+    }
+    return row
+
+
+def samples_lost(run: Path, rec: dict[str, Any] | None) -> int | None:
+    """Samples the bridge published and the recorder never got: its counted gaps, and per key
+    what the bridge published after the recorder's last sample (None: no account)."""
+    bridge = load_json(run / "nodes" / "bridge.json")
+    if rec is None or bridge is None or "seq" not in bridge:
+        return None
+    tail = 0
+    for key, k in rec["keys"].items():
+        published = bridge["seq"].get(key)  # both name keys below canflock/<rig>/
+        if published is not None:
+            tail += max(0, published - 1 - k["last_seq"])
+    return int(rec["missed"]) + tail
+
+
+def disk_full_checks(run: Path, warnings: list[str]) -> list[str]:
+    """A full disk: a clear message (the supervisor's, or a node's log where it got written),
+    and every file that is there reads back completely."""
+    out = []
+    said = [w for w in warnings if "full" in w or "No space" in w]
+    said += [
+        p.stem
+        for p in sorted((run / "logs").glob("*.log"))
+        if b"No space left" in p.read_bytes() or b"disk is full" in p.read_bytes()
+    ]
+    if not said:
+        out.append("nothing says the disk is full")
+    for p in sorted(run.rglob("*.json")):
+        try:
+            json.loads(p.read_text())
+        except ValueError:
+            out.append(f"{p.relative_to(run)} is not complete JSON")
+    for p in sorted(run.rglob("*.npz")):
+        try:
+            with np.load(p) as z:
+                [z[k] for k in z.files]
+        except Exception:
+            out.append(f"{p.relative_to(run)} does not read back")
+    if (run / "bus.log").exists():
+        _, problem = read_bus_log(run / "bus.log")
+        if problem:
+            out.append(f"bus.log: {problem}")
+    if (run / "demo.rrd").exists():
+        bad = check_rrd(run / "demo.rrd", complete=False)
+        if bad:
+            out.append(bad)
+    return out
+
+
+# -- the table ------------------------------------------------------------------------------------
+
+
+def table_markdown(rows: list[Row], hb_s: float) -> str:
+    """The campaign table (markdown): times in ms and heartbeat periods."""
+    lines = [
+        "| fault | detected by | bound | measured | outcome | data lost |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        det = "<br>".join(d.kind for d in r.detections) or "-"
+        bounds = "<br>".join(
+            f"{d.bound_s * 1e3:.0f} ms ({d.bound_s / hb_s:.2f} T)" for d in r.detections
+        )
+        measured = "<br>".join(
+            "not seen"
+            if d.measured_s is None
+            else f"{d.measured_s * 1e3:.0f} ms ({d.measured_s / hb_s:.2f} T)"
+            + (" over" if d.measured_s > d.bound_s else "")
+            for d in r.detections
+        )
+        outcome = ("ok: " if r.ok else "FAILED: ") + r.outcome
+        if r.failures:
+            outcome += " (" + "; ".join(r.failures) + ")"
+        lines.append(
+            f"| {r.title} | {det} | {bounds or '-'} | {measured or '-'} | {outcome} | "
+            f"{r.data_lost} |"
+        )
+    return "\n".join(lines) + "\n"
