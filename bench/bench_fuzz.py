@@ -4,7 +4,7 @@ garbage clients.
 1. Decoders, at least 1,000,000 inputs in all: E2EReceiver.feed across every DBC id (the
    frames of bench_codec.fuzz_frames: valid in-order frames, bit-flipped copies, random bytes
    of any DLC, unknown and 29-bit ids, stale / NaN / inf timestamps), nodes.zpayload.decode,
-   nodes.gateway.decode and the broker's record reader (sim_bus.wire.Reader + parse), each fed
+   protocol.gateway.decode and the broker's record reader (sim_bus.wire.Reader + parse), each fed
    valid encodings, mutations of them (bit flips, byte overwrites, truncation, extension,
    insertion, splices of two) and random bytes. Per decoder: inputs, inputs/s, the same
    decoder's throughput on VALID inputs measured in this run and the ratio, rejections by
@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_broker import start_broker  # a sibling script, not a package
 from bench_codec import fuzz_frames
 
-from canflock.nodes import gateway
+from canflock.protocol import gateway
 from canflock.protocol import telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import Accepted, E2EReceiver, E2ESender

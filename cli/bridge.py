@@ -7,8 +7,7 @@ from pathlib import Path
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_scenario_args
-    from canflock.nodes.bridge import add_zenoh_args
+    from canflock.cli.common import add_scenario_args, add_zenoh_args
 
     p = sub.add_parser(
         "bridge", help="stream D, E, sync errors and bus statistics over zenoh",

@@ -5,11 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
-import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 
@@ -111,11 +108,8 @@ def _apply_options(args: argparse.Namespace) -> Any:
 
 
 def _serve(args: argparse.Namespace) -> int:
-
     from canflock.cli.common import UsageError, check_output_file, fail_usage
-    from canflock.nodes import runfolder
-    from canflock.nodes.buslog import BusLog
-    from canflock.sim_bus.broker import Broker
+    from canflock.nodes.broker import BrokerConfig, serve
     from canflock.sim_bus.url import BusUrlError, simbus_socket_path
 
     try:
@@ -126,61 +120,13 @@ def _serve(args: argparse.Namespace) -> int:
         for option, path in (("--log", args.log), ("--stats-out", args.stats_out)):
             if path is not None:
                 check_output_file(path, option)
-        config = _bus_config(args)
-        path = simbus_socket_path(args.name)
-    except UsageError as exc:
+        cfg = BrokerConfig(
+            args.name, simbus_socket_path(args.name), _bus_config(args), args.log,
+            args.stats_out, args.duration, args.quiet,
+        )  # fmt: skip
+        return serve(cfg)
+    except (UsageError, BusUrlError) as exc:
         return fail_usage(exc)
-    except BusUrlError as exc:
-        return fail_usage(UsageError(str(exc)))
-    writer = None
-    if args.log is not None:
-        try:
-            args.log.parent.mkdir(parents=True, exist_ok=True)
-            writer = BusLog(args.log, channel="simbus", who="canflock bus serve")
-        except OSError as exc:
-            return fail_usage(UsageError(f"cannot write the log {args.log}: {exc}"))
-    try:
-        broker = Broker(path, config, on_frame=writer.on_message_received if writer else None)
-    except OSError as exc:
-        if writer:
-            writer.stop()
-        print(f"canflock bus serve: cannot serve {path}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
-    stopping = {"flag": False}
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    end = math.inf if args.duration is None else time.monotonic() + args.duration
-    if not args.quiet:
-        print(
-            f"canflock bus serve: simbus:{args.name} at {path}, {config.bitrate} bit/s "
-            f"({config.stuffing} stuffing); Ctrl-C stops",
-            flush=True,
-        )
-    try:
-        broker.serve(lambda: stopping["flag"] or time.monotonic() >= end)
-    finally:
-        snapshot = broker.control({"op": "stats"})
-        if writer:
-            writer.stop()
-            snapshot["log"] = writer.stats()
-        broker.close()
-        if args.stats_out is not None:
-            try:
-                args.stats_out.parent.mkdir(parents=True, exist_ok=True)
-                runfolder.write_text(args.stats_out, json.dumps(snapshot, indent=1, default=str))
-            except OSError as exc:
-                print(f"canflock bus serve: cannot write {args.stats_out}: {exc}", file=sys.stderr)
-    if not args.quiet:
-        bus = snapshot["bus"]
-        print(
-            f"canflock bus serve: stopped; {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
-            f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
-        )
-    return 0
 
 
 def _stats(args: argparse.Namespace) -> int:

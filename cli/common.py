@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from canflock.nodes.errors import SetupError, fail
 
 if TYPE_CHECKING:
     from canflock.control.scenario import Scenario
     from canflock.rig.rig import Rig
 
 
-class UsageError(Exception):
-    """Wrong input from the user: printed as one line, exit code 2."""
+#: wrong input from the user: printed as one line, exit code 2 (the processes' SetupError)
+UsageError = SetupError
 
 
 def add_scenario_args(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +35,52 @@ def add_scenario_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_presence_args(p: argparse.ArgumentParser) -> None:
+    """--rig, --zenoh and --zenoh-config of a node process (presence is off without --zenoh)."""
+    p.add_argument("--rig", default="canflock", help="rig name (zenoh keys canflock/<rig>/...)")
+    p.add_argument(
+        "--zenoh",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="announce this node on zenoh through this router (tcp/127.0.0.1:PORT)",
+    )
+    p.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    """--rig, --connect, --listen, --zenoh-config (shared by the zenoh commands)."""
+    p.add_argument("--rig", default="canflock", help="rig name: keys live under canflock/<rig>/")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (tcp/127.0.0.1:<port> only, unless a "
+        "configuration file says otherwise)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        help="a zenoh JSON5 configuration file (or $ZENOH_CONFIG); "
+        "it replaces canflock's safe defaults",
+    )
+
+
+def add_node_args(p: argparse.ArgumentParser) -> None:
+    """Arguments every CAN node process takes (leader, motor)."""
+    add_scenario_args(p)
+    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
+    p.add_argument("--out", type=Path, help="write statistics and samples to this folder")
+    add_presence_args(p)
+
+
 def load_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario named by the arguments, or UsageError with the file, key and reason.
 
@@ -41,10 +88,9 @@ def load_scenario(args: argparse.Namespace) -> Scenario:
     return load_rig(args).scenario
 
 
-def fail_usage(exc: UsageError) -> int:
+def fail_usage(exc: BaseException) -> int:
     """Print a usage error and return exit code 2."""
-    print(f"canflock: {exc}", file=sys.stderr)
-    return 2
+    return fail(exc)
 
 
 def check_output_dir(path: Path, option: str) -> None:

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import signal
 import sys
 from pathlib import Path
-from types import FrameType
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -80,7 +78,8 @@ def _run(args: argparse.Namespace) -> int:
         check_output_dir,
         fail_usage,
     )
-    from canflock.nodes.supervisor import run_demo
+    from canflock.nodes.demo import run_demo
+    from canflock.nodes.stop import Stop
     from canflock.rig import scenario_file
 
     console = Console(stderr=True)
@@ -115,13 +114,7 @@ def _run(args: argparse.Namespace) -> int:
         run.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail_usage(UsageError(f"--out {run}: cannot be created: {exc.strerror or exc}"))
-    stopping = {"flag": False}
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = Stop().install()
     console.print(
         f"canflock demo: {rig.scenario.name}, {rig.scenario.n} followers, "
         f"{rig.scenario.duration_s:g} s, run folder {run}"
@@ -129,7 +122,7 @@ def _run(args: argparse.Namespace) -> int:
     with console.status("starting") as live:
         result = run_demo(
             rig, data, run, args.bus, None, status=live.update,
-            stop_flag=lambda: stopping["flag"], zenoh=not args.no_zenoh, view=args.view,
+            stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code
@@ -139,7 +132,7 @@ def _print_summary(console: object, result: object) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from canflock.nodes.supervisor import DemoResult
+    from canflock.nodes.demo import DemoResult
 
     assert isinstance(console, Console) and isinstance(result, DemoResult)
     if result.missed_start:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.nodes.bridge import add_zenoh_args
+    from canflock.cli.common import add_zenoh_args
 
     p = sub.add_parser(
         "gateway", help="join a CAN bus to zenoh (frames both ways, between segments)",

@@ -6,7 +6,7 @@ import argparse
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.nodes.motor import add_node_args
+    from canflock.cli.common import add_node_args
 
     p = sub.add_parser(
         "leader", help="run the leader node (broadcasts the reference)",

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import sys
-import time
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -35,31 +32,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def _run(args: argparse.Namespace) -> int:
-    from canflock.cli.common import UsageError, fail_usage
-    from canflock.nodes.zsession import ZenohSetupError, open_session
+    from canflock.cli.common import fail_usage
+    from canflock.nodes.router import run_router
+    from canflock.nodes.zsession import ZenohSetupError
 
     listen = args.listen or ["tcp/127.0.0.1:7447"]
-    try:
-        session = open_session("router", args.connect, listen, args.zenoh_config)
-    except ZenohSetupError as exc:
-        return fail_usage(UsageError(str(exc)))
     config = args.zenoh_config
     where = f"the endpoints of {config}" if config and not args.listen else ", ".join(listen)
-    stopping = {"flag": False}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    print(
-        f"canflock zenoh-router: listening on {where} (zid {session.zid()})",
-        file=sys.stderr,
-        flush=True,
-    )
     try:
-        while not stopping["flag"]:
-            time.sleep(0.1)
-    finally:
-        session.close()
-    return 0
+        return run_router(listen, args.connect, config, where)
+    except ZenohSetupError as exc:
+        return fail_usage(exc)

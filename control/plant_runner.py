@@ -87,6 +87,11 @@ class PlantRunner:
         s0 = 2 * self._substeps * (k % WINDOW_PERIODS)
         return float(a[s0]), float(b[s0])
 
+    def warm_up(self) -> None:
+        """One period of a copy (this runner untouched): numba compiles the plant step, or
+        loads it from its on-disk cache, before the node reports ready."""
+        PlantRunner(self.scenario, self.index).advance(0.0, 0)
+
     def advance(self, u: float, period: int) -> PlantState:
         """Integrate period ``period`` with u held; returns the new state."""
         a, b, w = self._tables(period // WINDOW_PERIODS)

@@ -14,23 +14,28 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
-import sys
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
 from canflock.control.metrics import sync_errors
 from canflock.control.topology import graph_error, position_matrix
+from canflock.nodes.errors import SetupError
+from canflock.nodes.scheduler import LoopStats, loop_line
+from canflock.nodes.shell import Process, ZenohSession, run_node, ticks
 from canflock.protocol import ids, telemetry
 from canflock.protocol.e2e import Accepted, E2EReceiver
 from canflock.protocol.ids import Command, FrameKind
 from canflock.protocol.telemetry import Kind
 from canflock.rig.rig import Rig
 from canflock.sim_bus.timing import frame_bits
+
+if TYPE_CHECKING:
+    from canflock.nodes.zsession import Mode
 
 STATS_WINDOW_S = 1.0
 
@@ -227,6 +232,13 @@ class BridgeNode:
             )
         self.ticks += 1
 
+    def report(self, loop: LoopStats | None) -> str:
+        """The summary line: frames in, samples out and the loop's timing."""
+        return f"bridge: {self.frames} frames in, {self.published} samples out; {loop_line(loop)}"
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {}
+
     def statistics(self, loop: dict[str, Any] | None) -> dict[str, Any]:
         return {
             "name": "bridge",
@@ -238,31 +250,6 @@ class BridgeNode:
             "rejected": {r.value: n for r, n in self.receiver.rejections.items() if n},
             "loop": loop,
         }
-
-
-def add_zenoh_args(p: argparse.ArgumentParser) -> None:
-    """--rig, --connect, --listen, --zenoh-config (shared by the zenoh commands)."""
-    p.add_argument("--rig", default="canflock", help="rig name: keys live under canflock/<rig>/")
-    p.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="zenoh endpoint to listen on (tcp/127.0.0.1:<port> only, unless a "
-        "configuration file says otherwise)",
-    )
-    p.add_argument(
-        "--zenoh-config",
-        help="a zenoh JSON5 configuration file (or $ZENOH_CONFIG); "
-        "it replaces canflock's safe defaults",
-    )
 
 
 def scenario_text(source: str, overrides: list[str]) -> str:
@@ -277,61 +264,53 @@ def scenario_text(source: str, overrides: list[str]) -> str:
     return tomli_w.dumps(data)
 
 
-def main(args: argparse.Namespace) -> int:
-    """``canflock bridge``: run until SIGINT or SIGTERM."""
-    from canflock.cli.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.node import run_realtime
-    from canflock.nodes.runfolder import save_outputs
-    from canflock.nodes.shell import open_node_bus, realtime_clock
-    from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
+def _publisher(session: Any, rig: str) -> Callable[[str, bytes], None]:
+    """``publish(key, data)`` on ``canflock/<rig>/<key>``, one zenoh publisher per key."""
+    from canflock.nodes.zsession import rig_key
 
-    try:
-        rig = load_rig(args)
-        if not 0 < args.rate <= 1000:
-            raise UsageError(f"--rate: must be in (0, 1000] Hz (got {args.rate})")
-        mode: Mode = "peer" if args.listen else "client"
-        session = open_session(mode, args.connect, args.listen, args.zenoh_config)
-    except UsageError as exc:
-        return fail_usage(exc)
-    except ZenohSetupError as exc:
-        return fail_usage(UsageError(str(exc)))
-    try:
-        bus = open_node_bus(args.bus or rig.bus.url, "bridge", rig)
-    except UsageError as exc:
-        session.close()
-        return fail_usage(exc)
-    stopping = {"flag": False}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     publishers: dict[str, Any] = {}
 
     def publish(key: str, data: bytes) -> None:
         pub = publishers.get(key)
         if pub is None:
-            pub = publishers[key] = session.declare_publisher(rig_key(args.rig, key))
+            pub = publishers[key] = session.declare_publisher(rig_key(rig, key))
         pub.put(data)
 
+    return publish
+
+
+def _build(proc: Process) -> BridgeNode:
+    """The bridge of a process: its publishers and the config queryable on its session."""
+    from canflock.nodes.zsession import rig_key
+
+    args, session = proc.args, proc.session
     text = scenario_text(args.scenario, args.overrides)
-    queryable = session.declare_queryable(
-        rig_key(args.rig, "config"), lambda q: q.reply(rig_key(args.rig, "config"), text.encode())
+    config = rig_key(args.rig, "config")
+    queryable = session.declare_queryable(config, lambda q: q.reply(config, text.encode()))
+    proc.on_close = queryable.undeclare
+    return BridgeNode(
+        proc.rig, proc.bus, _publisher(session, args.rig), args.rate, proc.clock.now()
     )
-    token = session.liveliness().declare_token(rig_key(args.rig, "nodes", "bridge"))
-    clock = realtime_clock(bus)
-    node = BridgeNode(rig, bus, publish, args.rate, clock.now())
-    try:
-        stats = run_realtime(node, clock, lambda: stopping["flag"])
-    finally:
-        bus.shutdown()
-        token.undeclare()
-        queryable.undeclare()
-        session.close()
-    wrote = save_outputs(args.out, "bridge", node.statistics(stats.summary()), {})
-    print(
-        f"bridge: {node.frames} frames in, {node.published} samples out; {stats.format()}",
-        file=sys.stderr,
+
+
+def main(args: argparse.Namespace) -> int:
+    """``canflock bridge``: run until SIGINT or SIGTERM."""
+    from canflock.nodes.zsession import rig_key
+    from canflock.rig.scenario_file import load_rig
+
+    def check(_rig: Rig) -> None:
+        if not 0 < args.rate <= 1000:
+            raise SetupError(f"--rate: must be in (0, 1000] Hz (got {args.rate})")
+        rig_key(args.rig)
+
+    mode: Mode = "peer" if args.listen else "client"
+    return run_node(
+        args,
+        "bridge",
+        _build,
+        ticks,
+        rig=lambda: load_rig(args.scenario, args.overrides),
+        check=check,
+        session=ZenohSession(mode, args.connect, args.listen, args.zenoh_config),
+        bus_url=args.bus,
     )
-    return 0 if wrote else 1

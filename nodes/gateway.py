@@ -18,17 +18,7 @@ Identifier filters per direction (``--to-zenoh``, ``--from-zenoh``): a comma-sep
 ``ID`` (exact), ``LO-HI`` (inclusive range) or ``ID/MASK``, hexadecimal; default everything.
 The to-zenoh filter is also installed as the bus's acceptance filter, and always checked here.
 
-Payload layout (little endian), one put carries a batch of frames::
-
-    header  u8 version (1) | u8 reserved (0) | u16 count | u32 origin | u32 seq
-    frame   f64 timestamp | u32 arbitration_id | u8 flags | u8 len | len bytes data
-
-``origin`` is the segment's id (CRC-32 of its name), ``seq`` counts the puts of one origin
-(modulo 2**32), so a receiver counts gaps (missed puts) and reorders (a seq older than the
-newest seen). ``timestamp`` is the frame's receive time on its own bus (the bus's shared
-clock, epoch seconds). ``flags``: bit 0 extended id, 1 FD, 2 bit rate switch, 3 error frame,
-4 remote frame. ``len`` is the data length in bytes (for a remote frame: its DLC, with no
-data bytes). Decoding is strict (``PayloadError``).
+Payload layout: ``canflock.protocol.gateway``.
 
 Guarantees (stated plainly): puts are zenoh ``Reliability.RELIABLE`` with
 ``CongestionControl.BLOCK`` by default: on a live link nothing is lost and the frames of one
@@ -48,174 +38,75 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import signal
-import struct
 import sys
 import threading
-import time
-import zlib
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
-VERSION = 1
-HEADER = struct.Struct("<BBHII")
-FRAME = struct.Struct("<dIBB")
-F_EXTENDED, F_FD, F_BRS, F_ERROR, F_REMOTE = 1, 2, 4, 8, 16
-FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
-MAX_BATCH = 1024
-ID_MASK = 0x1FFFFFFF
+from canflock.nodes.clock import Clock
+from canflock.nodes.errors import SetupError, fail
+from canflock.nodes.scheduler import LoopStats
+from canflock.nodes.shell import Process, ZenohSession, run_node
+from canflock.nodes.stop import Stop
+from canflock.protocol.gateway import (
+    ID_MASK,
+    MAX_BATCH,
+    SEQ_MOD,
+    Frame,
+    PayloadError,
+    decode,
+    encode,
+    segment_id,
+)
+from canflock.protocol.sequence import SequenceTracker
+
+if TYPE_CHECKING:
+    from canflock.nodes.zsession import Mode
+
 ECHO_WINDOW_S = 0.5
 STATS_PERIOD_S = 1.0
 SEND_TIMEOUT_S = 1.0  # a frame the bus does not take within this is dropped and counted
-SEQ_MOD = 1 << 32
-
-
-class PayloadError(ValueError):
-    """Bytes that are not a gateway payload."""
+POLL_S = 0.05  # the loop reads the bus at least this often (stats, batches, the stop)
+SEGMENT = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 
 class FilterError(ValueError):
     """An identifier filter that cannot be parsed."""
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One CAN frame as the gateway carries it (timestamp: bus time on its own segment)."""
-
-    timestamp: float
-    arbitration_id: int
-    data: bytes = b""
-    extended: bool = False
-    fd: bool = False
-    brs: bool = False
-    error: bool = False
-    remote: bool = False
-    dlc: int = 0  # a remote frame's DLC; otherwise len(data)
-
-    @property
-    def flags(self) -> int:
-        return (
-            (F_EXTENDED if self.extended else 0)
-            | (F_FD if self.fd else 0)
-            | (F_BRS if self.brs else 0)
-            | (F_ERROR if self.error else 0)
-            | (F_REMOTE if self.remote else 0)
-        )
-
-    @staticmethod
-    def from_message(msg: can.Message) -> Frame:
-        data = b"" if msg.is_remote_frame else bytes(msg.data)
-        return Frame(
-            msg.timestamp,
-            msg.arbitration_id,
-            data,
-            msg.is_extended_id,
-            msg.is_fd,
-            msg.bitrate_switch,
-            msg.is_error_frame,
-            msg.is_remote_frame,
-            msg.dlc if msg.is_remote_frame else len(data),
-        )
-
-    def to_message(self) -> can.Message:
-        return can.Message(
-            timestamp=self.timestamp,
-            arbitration_id=self.arbitration_id,
-            data=None if self.remote else self.data,
-            is_extended_id=self.extended,
-            is_fd=self.fd,
-            bitrate_switch=self.brs,
-            is_error_frame=self.error,
-            is_remote_frame=self.remote,
-            dlc=self.dlc if self.remote else None,
-            check=False,
-        )
+def frame_of(msg: can.Message) -> Frame:
+    """A python-can frame as the gateway carries it."""
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    return Frame(
+        msg.timestamp,
+        msg.arbitration_id,
+        data,
+        msg.is_extended_id,
+        msg.is_fd,
+        msg.bitrate_switch,
+        msg.is_error_frame,
+        msg.is_remote_frame,
+        msg.dlc if msg.is_remote_frame else len(data),
+    )
 
 
-@dataclass(frozen=True)
-class Batch:
-    """A decoded payload."""
-
-    origin: int
-    seq: int
-    frames: tuple[Frame, ...]
-
-
-def segment_id(name: str) -> int:
-    """The origin id of a segment: CRC-32 of its name."""
-    return zlib.crc32(name.encode())
-
-
-def _check_frame(f: Frame) -> None:
-    if not 0 <= f.arbitration_id <= (ID_MASK if f.extended else 0x7FF):
-        raise PayloadError(f"identifier {f.arbitration_id:#x} out of range")
-    n = f.dlc if f.remote else len(f.data)
-    if f.remote and f.data:
-        raise PayloadError("a remote frame carries no data")
-    if f.fd and (n not in FD_LENGTHS or f.remote):
-        raise PayloadError(f"invalid CAN FD frame (length {n}, remote {f.remote})")
-    if not f.fd and (n > 8 or f.brs):
-        raise PayloadError(f"invalid classic CAN frame (length {n}, brs {f.brs})")
-    if f.remote and f.dlc > 15:
-        raise PayloadError(f"remote frame DLC {f.dlc} > 15")
-
-
-def encode(origin: int, seq: int, frames: Sequence[Frame]) -> bytes:
-    """The bytes of one payload (see the module docstring); PayloadError for a bad frame."""
-    if not 0 < len(frames) <= MAX_BATCH:
-        raise PayloadError(f"a payload carries 1..{MAX_BATCH} frames (got {len(frames)})")
-    parts = [HEADER.pack(VERSION, 0, len(frames), origin & 0xFFFFFFFF, seq % SEQ_MOD)]
-    for f in frames:
-        _check_frame(f)
-        n = f.dlc if f.remote else len(f.data)
-        parts.append(FRAME.pack(f.timestamp, f.arbitration_id, f.flags, n))
-        parts.append(f.data)
-    return b"".join(parts)
-
-
-def decode(data: bytes) -> Batch:
-    """A payload from its bytes; PayloadError if they are not one (strict: no trailing bytes)."""
-    if len(data) < HEADER.size:
-        raise PayloadError(f"{len(data)} bytes is shorter than the header")
-    version, reserved, count, origin, seq = HEADER.unpack_from(data)
-    if version != VERSION or reserved != 0:
-        raise PayloadError(f"unknown payload version {version}.{reserved}")
-    if not 0 < count <= MAX_BATCH:
-        raise PayloadError(f"frame count {count} out of 1..{MAX_BATCH}")
-    at = HEADER.size
-    frames = []
-    for _ in range(count):
-        if len(data) < at + FRAME.size:
-            raise PayloadError("payload truncated in a frame header")
-        ts, fid, flags, n = FRAME.unpack_from(data, at)
-        at += FRAME.size
-        if flags & ~0x1F:
-            raise PayloadError(f"unknown frame flags {flags:#x}")
-        remote = bool(flags & F_REMOTE)
-        size = 0 if remote else n
-        if len(data) < at + size:
-            raise PayloadError("payload truncated in frame data")
-        f = Frame(
-            ts,
-            fid,
-            bytes(data[at : at + size]),
-            bool(flags & F_EXTENDED),
-            bool(flags & F_FD),
-            bool(flags & F_BRS),
-            bool(flags & F_ERROR),
-            remote,
-            n,
-        )
-        _check_frame(f)
-        frames.append(f)
-        at += size
-    if at != len(data):
-        raise PayloadError(f"{len(data) - at} trailing bytes")
-    return Batch(origin, seq, tuple(frames))
+def message_of(f: Frame) -> can.Message:
+    """A carried frame as python-can sends it (its original receive timestamp kept)."""
+    return can.Message(
+        timestamp=f.timestamp,
+        arbitration_id=f.arbitration_id,
+        data=None if f.remote else f.data,
+        is_extended_id=f.extended,
+        is_fd=f.fd,
+        bitrate_switch=f.brs,
+        is_error_frame=f.error,
+        is_remote_frame=f.remote,
+        dlc=f.dlc if f.remote else None,
+        check=False,
+    )
 
 
 # --- identifier filters -------------------------------------------------------------------------
@@ -301,24 +192,6 @@ COUNTERS = (
 
 
 @dataclass
-class SeqTracker:
-    """Gaps and reorders in one origin's sequence."""
-
-    expected: int | None = None
-
-    def feed(self, seq: int) -> tuple[int, bool]:
-        """(puts missed before this one, whether it is older than the newest seen)."""
-        if self.expected is None:
-            self.expected = (seq + 1) % SEQ_MOD
-            return 0, False
-        ahead = (seq - self.expected) % SEQ_MOD
-        if ahead < SEQ_MOD // 2:
-            self.expected = (seq + 1) % SEQ_MOD
-            return ahead, False
-        return 0, True
-
-
-@dataclass
 class Gateway:
     """Both directions of one segment, pure (no bus, no zenoh, no clock: times are passed)."""
 
@@ -332,7 +205,7 @@ class Gateway:
         self.origin = segment_id(self.segment)
         self.seq = 0
         self.counts: Counter[str] = Counter({k: 0 for k in COUNTERS})
-        self.per_origin: dict[int, SeqTracker] = {}
+        self.per_origin: dict[int, SequenceTracker] = {}
         self.pending: list[Frame] = []
         self.pending_since = 0.0
         self.injected: deque[tuple[float, tuple[int, bytes]]] = deque()
@@ -354,7 +227,7 @@ class Gateway:
                 return None
         if not self.pending:
             self.pending_since = now
-        self.pending.append(Frame.from_message(msg))
+        self.pending.append(frame_of(msg))
         if self.batch_s <= 0 or len(self.pending) >= self.batch_max:
             return self.flush()
         return None
@@ -388,11 +261,13 @@ class Gateway:
         if batch.origin == self.origin:
             self.counts["own_origin"] += 1
             return []
-        missed, reordered = self.per_origin.setdefault(batch.origin, SeqTracker()).feed(batch.seq)
+        verdict, missed = self.per_origin.setdefault(batch.origin, SequenceTracker()).feed(
+            batch.seq
+        )
         if missed:
             self.counts["gaps"] += 1
             self.counts["missed"] += missed
-        if reordered:
+        if not verdict.accepted:  # the same put again or an older one: out of order
             self.counts["reorders"] += 1
         self.counts["from_zenoh_puts"] += 1
         out = []
@@ -400,7 +275,7 @@ class Gateway:
             if not self.from_zenoh(f.arbitration_id):
                 self.counts["filtered_from_zenoh"] += 1
                 continue
-            out.append(f.to_message())
+            out.append(message_of(f))
         with self.lock:
             self._expire(now)
             for msg in out:
@@ -432,114 +307,147 @@ def segment_of(url: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", channel) or "bus"
 
 
-def main(args: argparse.Namespace) -> int:
-    """``canflock gateway``: run until SIGINT or SIGTERM."""
-    import zenoh
+class GatewayNode:
+    """One gateway process: the pure ``Gateway`` between its bus and its zenoh session.
 
-    from canflock.cli.common import UsageError, fail_usage, load_rig_or_default
-    from canflock.nodes.runfolder import save_outputs
-    from canflock.nodes.shell import open_node_bus, realtime_clock
-    from canflock.nodes.zsession import Mode, ZenohSetupError, open_session, rig_key
+    ``step(now, wait)`` is one pass of its loop: a frame from the bus (waiting at most
+    ``wait`` s), a batch whose time is up, the statistics when due; the zenoh side arrives on
+    zenoh's own thread (``on_sample``). ``run`` loops until stopped or the bus is lost."""
 
-    try:
-        segment = args.segment or segment_of(args.bus)
-        if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", segment):
-            raise UsageError(f"--segment {segment!r}: letters, digits, _ . - only")
-        if not 0 <= args.batch_us <= 1_000_000 or not 1 <= args.batch_max <= MAX_BATCH:
-            raise UsageError(f"--batch-us in 0..1e6, --batch-max in 1..{MAX_BATCH}")
-        try:
-            gw = Gateway(segment, parse_filter(args.to_zenoh), parse_filter(args.from_zenoh),
-                         args.batch_us * 1e-6, args.batch_max)  # fmt: skip
-        except FilterError as exc:
-            raise UsageError(str(exc)) from None
-        rig = load_rig_or_default(args.scenario)
-        frames_key = rig_key(args.rig, "can", segment, "frames")
-        mode: Mode = "peer" if args.listen else "client"
-        if not args.connect and not args.listen and not args.zenoh_config:
-            args.connect = ["tcp/127.0.0.1:7447"]
-        session = open_session(mode, args.connect, args.listen, args.zenoh_config)
-    except UsageError as exc:
-        return fail_usage(exc)
-    except ZenohSetupError as exc:
-        return fail_usage(UsageError(str(exc)))
-    try:
-        bus = open_node_bus(args.bus, f"gateway-{segment}", rig)
+    def __init__(self, gw: Gateway, proc: Process, args: argparse.Namespace) -> None:
+        import zenoh
+
+        from canflock.nodes.zsession import rig_key
+
+        self.name = f"gateway-{gw.segment}"
+        self.gw, self.bus, self.clock = gw, proc.bus, proc.clock
+        self.frames_key = rig_key(args.rig, "can", gw.segment, "frames")
         filters = gw.to_zenoh.can_filters()
         if filters is not None and len(filters) <= 64:
-            bus.set_filters(filters)  # type: ignore[arg-type]
-    except UsageError as exc:
-        session.close()
-        return fail_usage(exc)
-    clock = realtime_clock(bus)
-    stopping = threading.Event()
+            self.bus.set_filters(filters)  # type: ignore[arg-type]
+        session = proc.session
+        cc, rel = zenoh.CongestionControl, zenoh.Reliability
+        self.pub = session.declare_publisher(
+            self.frames_key,
+            congestion_control=cc.DROP if args.drop else cc.BLOCK,
+            reliability=rel.BEST_EFFORT if args.best_effort else rel.RELIABLE,
+            express=args.express,
+            priority=zenoh.Priority.REAL_TIME if args.express else zenoh.Priority.DATA,
+        )
+        self.stats_pub = session.declare_publisher(
+            rig_key(args.rig, "gateway", gw.segment, "stats")
+        )
+        self.send_lock = threading.Lock()
+        self.sub = session.declare_subscriber(  # its own puts are not delivered back to it
+            rig_key(args.rig, "can", "*", "frames"),
+            self.on_sample,
+            allowed_origin=zenoh.Locality.REMOTE,
+        )
+        self.next_stats = self.clock.now() + STATS_PERIOD_S
+        self.lost_bus = False
+        proc.on_close = self.close
 
-    def on_signal(signum: int, _frame: object) -> None:
-        stopping.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    cc, rel = zenoh.CongestionControl, zenoh.Reliability
-    pub = session.declare_publisher(
-        frames_key,
-        congestion_control=cc.DROP if args.drop else cc.BLOCK,
-        reliability=rel.BEST_EFFORT if args.best_effort else rel.RELIABLE,
-        express=args.express,
-        priority=zenoh.Priority.REAL_TIME if args.express else zenoh.Priority.DATA,
-    )
-    stats_pub = session.declare_publisher(rig_key(args.rig, "gateway", segment, "stats"))
-    send_lock = threading.Lock()
-
-    def on_sample(sample: Any) -> None:
-        if str(sample.key_expr) == frames_key:
-            gw.counts["own_origin"] += 1
+    def on_sample(self, sample: Any) -> None:
+        """A put from zenoh (zenoh's thread): its frames onto the bus."""
+        if str(sample.key_expr) == self.frames_key:
+            self.gw.counts["own_origin"] += 1
             return
-        for msg in gw.receive(sample.payload.to_bytes(), clock.now()):
+        for msg in self.gw.receive(sample.payload.to_bytes(), self.clock.now()):
             try:
-                with send_lock:
-                    bus.send(msg, timeout=SEND_TIMEOUT_S)
-                gw.sent(True)
+                with self.send_lock:
+                    self.bus.send(msg, timeout=SEND_TIMEOUT_S)
+                self.gw.sent(True)
             except (can.CanError, ValueError):
-                gw.sent(False)
+                self.gw.sent(False)
 
-    sub = session.declare_subscriber(  # its own puts are not delivered back to it
-        rig_key(args.rig, "can", "*", "frames"), on_sample, allowed_origin=zenoh.Locality.REMOTE
-    )
-    token = session.liveliness().declare_token(rig_key(args.rig, "nodes", f"gateway-{segment}"))
-    next_stats = time.monotonic() + STATS_PERIOD_S
-    put: Callable[[bytes], None] = pub.put
-    try:
-        while not stopping.is_set():
-            wait = min(0.05, max(0.0, next_stats - time.monotonic()))
-            deadline = gw.deadline()
-            if deadline is not None:
-                wait = min(wait, max(0.0, deadline - clock.now()))
-            try:
-                msg = bus.recv(wait)
-            except can.CanError as exc:
-                print(f"gateway: lost the bus: {exc}", file=sys.stderr)
-                break
-            now = clock.now()
-            if msg is not None:
-                data = gw.take(msg, now)
-                if data is not None:
-                    put(data)
-            if gw.due(now):
-                data = gw.flush()
-                if data is not None:
-                    put(data)
-            if time.monotonic() >= next_stats:
-                stats_pub.put(json.dumps(gw.statistics()).encode())
-                next_stats += STATS_PERIOD_S
-        data = gw.flush()
+    def wait_s(self, now: float) -> float:
+        """How long the next bus read may wait: until the statistics or a batch are due."""
+        wait = min(POLL_S, max(0.0, self.next_stats - now))
+        deadline = self.gw.deadline()
+        return wait if deadline is None else min(wait, max(0.0, deadline - now))
+
+    def step(self, now: float, wait: float = 0.0) -> None:
+        """One pass: a frame from the bus, a due batch, the statistics."""
+        try:
+            msg = self.bus.recv(wait)
+        except can.CanError as exc:
+            print(f"gateway: lost the bus: {exc}", file=sys.stderr)
+            self.lost_bus = True
+            return
+        now = self.clock.now()
+        if msg is not None:
+            self._put(self.gw.take(msg, now))
+        if self.gw.due(now):
+            self._put(self.gw.flush())
+        if now >= self.next_stats:
+            self.stats_pub.put(json.dumps(self.gw.statistics()).encode())
+            self.next_stats += STATS_PERIOD_S
+
+    def run(self, clock: Clock, stop: Stop) -> None:
+        """Pass after pass until stopped or the bus is lost; then the last batch."""
+        while not stop() and not self.lost_bus:
+            self.step(clock.now(), self.wait_s(clock.now()))
+        self._put(self.gw.flush())
+
+    @staticmethod
+    def loop(node: GatewayNode, proc: Process) -> None:
+        """The shell's run step: ``run`` on the process's clock and stop."""
+        node.run(proc.clock, proc.stop)
+
+    def _put(self, data: bytes | None) -> None:
         if data is not None:
-            put(data)
-    finally:
-        sub.undeclare()
-        token.undeclare()
-        with send_lock:
-            bus.shutdown()
-        session.close()
-    stats = gw.statistics()
-    wrote = save_outputs(args.out, f"gateway-{segment}", stats, {})
-    print(json.dumps(stats), file=sys.stderr)
-    return 0 if wrote else 1
+            self.pub.put(data)
+
+    def close(self) -> None:
+        """Stop taking puts from zenoh, then close the bus (never during a send)."""
+        self.sub.undeclare()
+        with self.send_lock:
+            self.bus.shutdown()
+
+    def statistics(self, _loop: dict[str, Any] | None) -> dict[str, Any]:
+        return self.gw.statistics()
+
+    def arrays(self) -> dict[str, Any]:
+        return {}
+
+    def report(self, _loop: LoopStats | None) -> str:
+        return json.dumps(self.gw.statistics())
+
+
+def _gateway(args: argparse.Namespace) -> Gateway:
+    """The pure gateway of the options, or SetupError."""
+    segment = args.segment or segment_of(args.bus)
+    if not SEGMENT.fullmatch(segment):
+        raise SetupError(f"--segment {segment!r}: letters, digits, _ . - only")
+    if not 0 <= args.batch_us <= 1_000_000 or not 1 <= args.batch_max <= MAX_BATCH:
+        raise SetupError(f"--batch-us in 0..1e6, --batch-max in 1..{MAX_BATCH}")
+    try:
+        to_zenoh, from_zenoh = parse_filter(args.to_zenoh), parse_filter(args.from_zenoh)
+    except FilterError as exc:
+        raise SetupError(str(exc)) from None
+    return Gateway(segment, to_zenoh, from_zenoh, args.batch_us * 1e-6, args.batch_max)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``canflock gateway``: run until SIGINT or SIGTERM."""
+    from canflock.nodes.zsession import ZenohSetupError, rig_key
+    from canflock.rig.scenario_file import load_rig
+
+    try:
+        gw = _gateway(args)
+        rig_key(args.rig)
+    except (SetupError, ZenohSetupError) as exc:
+        return fail(exc)
+    connect = args.connect
+    if not args.connect and not args.listen and not args.zenoh_config:
+        connect = ["tcp/127.0.0.1:7447"]
+    mode: Mode = "peer" if args.listen else "client"
+    return run_node(
+        args,
+        f"gateway-{gw.segment}",
+        lambda proc: GatewayNode(gw, proc, args),
+        GatewayNode.loop,
+        rig=lambda: load_rig(args.scenario or "set-a"),
+        session=ZenohSession(mode, connect, args.listen, args.zenoh_config),
+        bus_url=args.bus,
+    )

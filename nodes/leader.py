@@ -11,25 +11,26 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
-import sys
 from typing import Any
 
 import can
 import numpy as np
 
-from canflock.control.kernel import N_MEMORY, law_one
+from canflock.control.law import Law
 from canflock.control.plant_runner import PlantRunner
 from canflock.control.plants import PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
 from canflock.control.variation import Variation
 from canflock.nodes.node import NodeBase, SampleLog
-from canflock.nodes.runfolder import save_outputs
+from canflock.nodes.scheduler import LoopStats, loop_line
+from canflock.nodes.shell import run_node, ticks
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import Command, NmtState
 from canflock.rig.rig import Rig
+from canflock.rig.scenario_file import load_rig
+from canflock.sim_bus.capabilities import bus_time
 
 LOG_COLUMNS = ("t", "counter", "sent_at", "theta", "omega", "target")
 
@@ -63,26 +64,14 @@ class LeaderNode(NodeBase):
         if self.motor:
             ls = leader_scenario(rig)
             self.plant = PlantRunner(ls, 1)
-            ctrl = ls.controller
-            self._code, self._p = ctrl.code, ctrl.pack()
-            self._adj = np.ascontiguousarray(ctrl.graph(ls.adjacency))
-            self._z = np.zeros((1, N_MEMORY))
+            self.law = Law(ls.controller, ls.adjacency, 1, self.period_s)
             self._theta = np.zeros(2)
             self._omega = np.zeros(2)
             self._plant_period = 0
             self._u = 0.0
-        if self.motor:  # compile or load the numerics now, not on the first tick
-            law_one(
-                self._code,
-                self._p,
-                self._adj,
-                1,
-                self._theta.copy(),
-                self._omega.copy(),
-                self._z.copy(),
-                self.period_s,
-            )
-            PlantRunner(leader_scenario(rig), 1).advance(0.0, 0)
+            # compile or load the numerics now, not on the first tick
+            self.law.warm_up(1, self._theta, self._omega)
+            self.plant.warm_up()
         self.reference.evaluate(np.zeros(1))
         self.log = SampleLog(LOG_COLUMNS)
         self.ignored_commands = 0
@@ -105,9 +94,7 @@ class LeaderNode(NodeBase):
             theta, omega = self.plant.state.theta, self.plant.state.omega
             self._theta[:] = (xd, theta)
             self._omega[:] = (vd, omega)
-            u = law_one(
-                self._code, self._p, self._adj, 1, self._theta, self._omega, self._z, self.period_s
-            )
+            u = self.law(1, self._theta, self._omega)
             while self._plant_period < j:  # periods missed: the plant ran on with u held
                 self.plant.advance(self._u, self._plant_period)
                 self._plant_period += 1
@@ -126,8 +113,7 @@ class LeaderNode(NodeBase):
 
     def bus_now(self, fallback: float) -> float:
         """The shared clock right now (the tick time in lockstep use)."""
-        now = getattr(self.bus, "now", None)
-        return float(now()) if callable(now) else fallback
+        return bus_time(self.bus, fallback)
 
     def _command(self, msg: can.Message, result: Accepted) -> None:
         v = result.value
@@ -158,42 +144,19 @@ class LeaderNode(NodeBase):
         out["t0"] = np.array([self.t0 if self.t0 is not None else math.nan])
         return out
 
+    def report(self, loop: LoopStats | None) -> str:
+        """The summary line: frames sent and the loop's timing."""
+        return f"{self.name}: {self.frames} reference frames; {loop_line(loop)}"
+
 
 def main(args: argparse.Namespace) -> int:
     """``canflock leader``: run until STOP, SIGINT or SIGTERM."""
-    from canflock.cli.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.node import run_realtime
-    from canflock.nodes.shell import open_node_bus, realtime_clock, realtime_priority
-
-    try:
-        rig = load_rig(args)
-        bus = open_node_bus(args.bus or rig.bus.url, "leader", rig)
-    except UsageError as exc:
-        return fail_usage(exc)
-    stopping = {"flag": False}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    clock = realtime_clock(bus, rig.network.spin_us * 1e-6)
-    realtime_priority(rig.network.rt_priority)
-    node = LeaderNode(rig, bus, clock.now())
-    from canflock.nodes.presence import Presence
-    from canflock.nodes.zsession import ZenohSetupError
-
-    try:
-        presence = Presence(args.rig, "leader", args.zenoh, args.zenoh_config)
-    except ZenohSetupError as exc:
-        bus.shutdown()
-        print(f"canflock: {exc}", file=sys.stderr)
-        return 2
-    try:
-        stats = run_realtime(node, clock, lambda: stopping["flag"])
-    finally:
-        bus.shutdown()
-        presence.close()
-    wrote = save_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
-    print(f"{node.name}: {node.frames} reference frames; {stats.format()}", file=sys.stderr)
-    return 0 if wrote else 1
+    return run_node(
+        args,
+        "leader",
+        lambda p: LeaderNode(p.rig, p.bus, p.clock.now()),
+        ticks,
+        rig=lambda: load_rig(args.scenario, args.overrides),
+        bus_url=args.bus,
+        realtime=True,
+    )

@@ -15,19 +15,18 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
-from canflock.control.kernel import N_MEMORY, law_one
+from canflock.control.law import Law
 from canflock.control.plant_runner import PlantRunner
+from canflock.nodes.errors import SetupError
 from canflock.nodes.node import NodeBase, SampleLog
-from canflock.nodes.runfolder import save_outputs
+from canflock.nodes.scheduler import LoopStats, loop_line
+from canflock.nodes.shell import run_node, ticks
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import (
@@ -40,6 +39,7 @@ from canflock.protocol.ids import (
     StateFlags,
 )
 from canflock.rig.rig import Rig
+from canflock.rig.scenario_file import load_rig
 
 SAMPLE_COLUMNS = ("t", "theta", "omega", "u", "current", "status", "ref_theta", "ref_age")
 RX_COLUMNS = ("counter", "rx_timestamp", "used_at")
@@ -77,16 +77,12 @@ class MotorNode(NodeBase):
         # not all wake at the same instant and queue for the CPU
         self.phase_s = index / (s.n + 1) * s.dt if net.stagger else 0.0
         self.plant = PlantRunner(s, index)
-        ctrl = s.controller
-        self._code = ctrl.code
-        self._p = ctrl.pack()
-        self._adj = np.ascontiguousarray(ctrl.graph(s.adjacency))
-        self._z = np.zeros((s.n, N_MEMORY))
+        self.law = Law(s.controller, s.adjacency, s.n, s.dt)
         self._theta = np.zeros(s.n + 1)
         self._omega = np.zeros(s.n + 1)
         init = s.initial.state(s.n)
         self._theta[1:], self._omega[1:] = init[:, 0], init[:, 1]
-        self.neighbours = [j for j in range(1, s.n + 1) if j != index and self._adj[index, j]]
+        self.neighbours = self.law.listens_to(index)
         self.ref: Reference | None = None
         self.status = MotorStatus.WAITING
         self.period = 0
@@ -102,7 +98,10 @@ class MotorNode(NodeBase):
         self.clamped = 0
         self._sticky_flags = 0
         self._rejections_seen = 0
-        self._warm_up()
+        # compile (or load from numba's cache) the law and the plant step now, before the
+        # node reports ready: never on the first tick of the run
+        self.law.warm_up(index, self._theta, self._omega)
+        self.plant.warm_up()
         bus.set_filters(
             [
                 {"can_id": i, "can_mask": 0x7FF, "extended": False}
@@ -113,21 +112,6 @@ class MotorNode(NodeBase):
                 )
             ]
         )
-
-    def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) the control law and the plant step now, before
-        the node reports ready: never on the first tick of the run."""
-        law_one(
-            self._code,
-            self._p,
-            self._adj,
-            self.index,
-            self._theta.copy(),
-            self._omega.copy(),
-            self._z.copy(),
-            self.period_s,
-        )
-        PlantRunner(self.rig.scenario, self.index).advance(0.0, 0)
 
     def _state_of(self, j: int) -> int:
         return ids.state_fd_id(j) if self.rig.network.layout == "fd" else ids.state_id(j)
@@ -164,16 +148,7 @@ class MotorNode(NodeBase):
                 ref_theta = self.ref.theta + self.ref.omega * max(0.0, ref_age)
                 self._theta[0], self._omega[0] = ref_theta, self.ref.omega
                 self._theta[self.index], self._omega[self.index] = theta, omega
-                u = law_one(
-                    self._code,
-                    self._p,
-                    self._adj,
-                    self.index,
-                    self._theta,
-                    self._omega,
-                    self._z,
-                    self.period_s,
-                )
+                u = self.law(self.index, self._theta, self._omega)
                 late = ref_age > 1.5 / self.rig.reference_hz
                 self._set_status(MotorStatus.EXTRAPOLATING if late else MotorStatus.RUNNING)
             else:
@@ -296,6 +271,10 @@ class MotorNode(NodeBase):
             "loop": loop,
         }
 
+    def report(self, loop: LoopStats | None) -> str:
+        """The summary line: periods, final status and the loop's timing."""
+        return f"{self.name}: {self.period} periods, status {self.status.name}; {loop_line(loop)}"
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Samples (per period) and received references (per frame) for the run folder."""
         out = {f"sample_{k}": v for k, v in self.samples.as_dict().items()}
@@ -304,60 +283,20 @@ class MotorNode(NodeBase):
         return out
 
 
-# --- process ---------------------------------------------------------------------------------
-
-
-def add_node_args(p: argparse.ArgumentParser) -> None:
-    """Arguments every node process takes."""
-    from canflock.cli.common import add_scenario_args
-    from canflock.nodes.presence import add_presence_args
-
-    add_scenario_args(p)
-    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
-    p.add_argument("--out", type=Path, help="write statistics and samples to this folder")
-    add_presence_args(p)
-
-
 def main(args: argparse.Namespace) -> int:
     """``canflock motor``: run follower ``--id`` until STOP, SIGINT or SIGTERM."""
-    from canflock.cli.common import UsageError, fail_usage, load_rig
-    from canflock.nodes.shell import open_node_bus, realtime_clock, realtime_priority
 
-    try:
-        rig = load_rig(args)
+    def check(rig: Rig) -> None:
         if not 1 <= args.id <= rig.scenario.n:
-            raise UsageError(f"--id {args.id}: the scenario has followers 1..{rig.scenario.n}")
-        bus = open_node_bus(args.bus or rig.bus.url, f"motor-{args.id}", rig)
-    except UsageError as exc:
-        return fail_usage(exc)
-    stopping = {"flag": False}
+            raise SetupError(f"--id {args.id}: the scenario has followers 1..{rig.scenario.n}")
 
-    def on_signal(signum: int, _frame: object) -> None:
-        stopping["flag"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    clock = realtime_clock(bus, rig.network.spin_us * 1e-6)
-    realtime_priority(rig.network.rt_priority)
-    node = MotorNode(rig, args.id, bus, clock.now())
-    from canflock.nodes.node import run_realtime
-    from canflock.nodes.presence import Presence
-    from canflock.nodes.zsession import ZenohSetupError
-
-    try:
-        presence = Presence(args.rig, f"motor-{args.id}", args.zenoh, args.zenoh_config)
-    except ZenohSetupError as exc:
-        bus.shutdown()
-        print(f"canflock: {exc}", file=sys.stderr)
-        return 2
-    try:
-        stats = run_realtime(node, clock, lambda: stopping["flag"])
-    finally:
-        bus.shutdown()
-        presence.close()
-    wrote = save_outputs(args.out, node.name, node.statistics(stats.summary()), node.arrays())
-    print(
-        f"{node.name}: {node.period} periods, status {node.status.name}; {stats.format()}",
-        file=sys.stderr,
+    return run_node(
+        args,
+        f"motor-{args.id}",
+        lambda p: MotorNode(p.rig, args.id, p.bus, p.clock.now()),
+        ticks,
+        rig=lambda: load_rig(args.scenario, args.overrides),
+        check=check,
+        bus_url=args.bus,
+        realtime=True,
     )
-    return 0 if wrote else 1

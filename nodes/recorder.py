@@ -47,7 +47,6 @@ import collections
 import contextlib
 import json
 import math
-import signal
 import subprocess
 import sys
 import threading
@@ -63,8 +62,12 @@ import numpy as np
 import rerun as rr
 import zenoh
 
+from canflock.nodes.clock import Clock, WallClock
+from canflock.nodes.runfolder import disk_full
+from canflock.nodes.stop import Stop
 from canflock.nodes.zsession import ZenohSetupError, open_session, rig_key
 from canflock.protocol import telemetry
+from canflock.protocol.sequence import SequenceTracker, Verdict
 from canflock.protocol.telemetry import HEADER, Kind
 from canflock.recording.layout import (
     APPLICATION_ID,
@@ -76,6 +79,7 @@ from canflock.recording.layout import (
 from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
 
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
+STOP_POLL_S = 0.05  # run() looks at its stop this often between flushes
 MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
 Emit = Callable[[np.ndarray, np.ndarray], None]  # (bus_time ns, values) -> send_columns
 
@@ -107,29 +111,26 @@ class KeyStats:
     duplicates: int = 0
     out_of_order: int = 0
     restarts: int = 0
-    last_seq: int | None = None
-    last_time: float = -math.inf
+    tracker: SequenceTracker = field(default_factory=SequenceTracker)
+
+    @property
+    def last_seq(self) -> int | None:
+        """The sequence number of the last sample taken."""
+        return self.tracker.last
 
     def sequence(self, seq: int, t: float) -> bool:
         """Account for ``seq`` at bus time ``t``; False if the sample is to be dropped."""
-        last, self.last_seq = self.last_seq, seq
-        if last is not None:
-            d = (seq - last) & 0xFFFFFFFF
-            if d == 0 or d >= 1 << 31:  # not forward: a restart, a duplicate or out of order
-                if t > self.last_time:
-                    self.restarts += 1
-                else:
-                    self.last_seq = last
-                    if d == 0:
-                        self.duplicates += 1
-                    else:
-                        self.out_of_order += 1
-                    return False
-            elif d > 1:
-                self.gaps += 1
-                self.missed += d - 1
-        self.last_time = t
-        return True
+        verdict, missed = self.tracker.feed(seq, t)
+        if verdict is Verdict.GAP:
+            self.gaps += 1
+            self.missed += missed
+        elif verdict is Verdict.RESTART:
+            self.restarts += 1
+        elif verdict is Verdict.DUPLICATE:
+            self.duplicates += 1
+        elif verdict is Verdict.OLD:
+            self.out_of_order += 1
+        return verdict.accepted
 
 
 @dataclass(frozen=True)
@@ -267,24 +268,36 @@ class Recorder:
         log("matrix/D", depth, static=True)
 
     def _make_routes(self) -> dict[str, _Route]:
+        """Every key of ``telemetry.SCHEMA`` with the shape it must have and its entities."""
         n, m = self.n, len(self.names)
         sc = self._scalars
-        routes = {
-            (Kind.LEADER, (2,)): (sc("angles/theta_0", 0),),
-            (Kind.TRACKING, (n,)): (sc("tracking/e"),),
-            (Kind.SYNC, (m,)): (sc("sync/E"),),
-            (Kind.GRAPH, (n + 1,)): (sc("graph/E"),),
-            (Kind.MATRIX, (n + 1, n + 1)): (self._matrix,),
-            (Kind.COST, (3,)): (sc("cost/J", 0),),
-            (Kind.BUS, (5 + n,)): (sc("bus/load", 0), sc("bus/reference_age", slice(5, 5 + n))),
+        by = telemetry.BY_KIND
+        ages = len(by[Kind.BUS].columns)
+        emit: dict[Kind, tuple[Emit, ...]] = {
+            Kind.LEADER: (sc("angles/theta_0", by[Kind.LEADER].column("theta")),),
+            Kind.TRACKING: (sc("tracking/e"),),
+            Kind.SYNC: (sc("sync/E"),),
+            Kind.GRAPH: (sc("graph/E"),),
+            Kind.MATRIX: (self._matrix,),
+            Kind.COST: (sc("cost/J", by[Kind.COST].column("J")),),
+            Kind.BUS: (
+                sc("bus/load", by[Kind.BUS].column("load")),
+                sc("bus/reference_age", slice(ages, ages + n)),
+            ),
         }
-        out = {
-            telemetry.KEYS[kind]: _Route(kind, shape, emit)
-            for (kind, shape), emit in routes.items()
-        }
-        for i in range(1, n + 1):
-            emit = (sc(f"angles/theta_{i}", 0), sc(f"effort/u_{i}", 2))
-            out[telemetry.motor_key(i)] = _Route(Kind.MOTOR, (4,), emit)
+        motor = by[Kind.MOTOR]
+        out: dict[str, _Route] = {}
+        for channel in telemetry.SCHEMA:
+            shape = channel.dims(n, m)
+            if not channel.per_follower:
+                out[channel.key] = _Route(channel.kind, shape, emit[channel.kind])
+                continue
+            for i, key in enumerate(channel.keys(n), start=1):
+                follower = (
+                    sc(f"angles/theta_{i}", motor.column("theta")),
+                    sc(f"effort/u_{i}", motor.column("u")),
+                )
+                out[key] = _Route(channel.kind, shape, follower)
         return out
 
     def _scalars(self, entity: str, column: int | slice | None = None) -> Emit:
@@ -423,15 +436,24 @@ class Recorder:
 
     # -- running and closing ----------------------------------------------------------------
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> dict[str, Any]:
-        """Flush every flush_s until ``stop`` is set (or duration_s has passed), then close."""
-        deadline = math.inf if duration_s is None else time.monotonic() + duration_s
+    def run(
+        self,
+        stop: Callable[[], bool],
+        duration_s: float | None = None,
+        clock: Clock | None = None,
+    ) -> dict[str, Any]:
+        """Flush every flush_s on ``clock`` (the wall clock by default) until ``stop()`` (or
+        duration_s has passed), then close; the final stats."""
+        clock = clock or WallClock(spin_s=0.0)
+        deadline = math.inf if duration_s is None else clock.now() + duration_s
         try:
-            while not stop.is_set():
-                left = deadline - time.monotonic()
+            while not stop():
+                left = deadline - clock.now()
                 if left <= 0:
                     break
-                stop.wait(min(self.flush_s, left))
+                until = clock.now() + min(self.flush_s, left)
+                while not stop() and (now := clock.now()) < until:
+                    clock.sleep_until(min(until, now + STOP_POLL_S))
                 self.flush()
         finally:
             stats = self.close()
@@ -629,61 +651,75 @@ def run_recorder(args: argparse.Namespace) -> int:
     except RecorderSetupError as exc:
         print(f"canflock: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop.set()  # the main loop finishes: flush, final counters, footer
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = Stop()  # a signal ends the main loop: flush, final counters, footer
     try:
-        try:
-            n, reading = shape or _rig_shape(args, session)
-            recorder = Recorder(
-                args.rig,
-                n,
-                reading_names(reading, n),
-                session,
-                args.out,
-                args.viewer,
-                flush_s=args.flush_s,
-                matrix_range_rad=args.matrix_range,
-            )
-        except (RecorderSetupError, ValueError) as exc:
-            print(f"canflock: {exc}", file=sys.stderr)
-            return 2
-        # presence: the supervisor waits for this token before it starts the rig
-        token = session.liveliness().declare_token(rig_key(args.rig, "nodes", "recorder"))
-        where = " and ".join(
-            x for x in (str(args.out) if args.out else "", recorder.viewer_url or "") if x
-        )
-        print(
-            f"canflock record: recording {recorder.prefix}** ({n} followers, reading "
-            f"{reading}) to {where}",
-            file=sys.stderr,
-            flush=True,
-        )
-        try:
-            stats = recorder.run(stop, args.duration)
-        except Exception as exc:  # the file is closed by run(); say what broke, in one line
-            from canflock.nodes.runfolder import disk_full
-
-            if args.out is not None and disk_full(args.out.parent):
-                print(
-                    f"canflock record: the disk under {args.out} is full (No space left on "
-                    "device): recording stopped; the file reads up to the last chunk written",
-                    file=sys.stderr,
-                )
-            else:
-                print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
-        finally:
-            with contextlib.suppress(Exception):
-                token.undeclare()
+        with stop.installed():
+            try:
+                recorder = _recorder(args, session, shape)
+            except (RecorderSetupError, ValueError) as exc:
+                print(f"canflock: {exc}", file=sys.stderr)
+                return 2
+            stats = _record(recorder, args, session, stop)
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
         with contextlib.suppress(Exception):
             session.close()
+    if stats is None:
+        return 1
+    _report(stats, recorder.prefix)
+    return 0
+
+
+def _recorder(args: argparse.Namespace, session: Any, shape: tuple[int, str] | None) -> Recorder:
+    """The recorder of the arguments, on ``session`` (the rig's shape asked of the bridge
+    when the arguments do not give it)."""
+    n, reading = shape or _rig_shape(args, session)
+    recorder = Recorder(
+        args.rig,
+        n,
+        reading_names(reading, n),
+        session,
+        args.out,
+        args.viewer,
+        flush_s=args.flush_s,
+        matrix_range_rad=args.matrix_range,
+    )
+    where = " and ".join(
+        x for x in (str(args.out) if args.out else "", recorder.viewer_url or "") if x
+    )
+    print(
+        f"canflock record: recording {recorder.prefix}** ({n} followers, reading "
+        f"{reading}) to {where}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return recorder
+
+
+def _record(
+    recorder: Recorder, args: argparse.Namespace, session: Any, stop: Stop
+) -> dict[str, Any] | None:
+    """Record until stopped, holding the recorder's presence token (the supervisor waits for
+    it before it starts the rig); the final stats, None when recording failed (said why)."""
+    token = session.liveliness().declare_token(rig_key(args.rig, "nodes", "recorder"))
+    try:
+        return recorder.run(stop, args.duration)
+    except Exception as exc:  # the file is closed by run(); say what broke, in one line
+        if args.out is not None and disk_full(args.out.parent):
+            print(
+                f"canflock record: the disk under {args.out} is full (No space left on "
+                "device): recording stopped; the file reads up to the last chunk written",
+                file=sys.stderr,
+            )
+        else:
+            print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return None
+    finally:
+        with contextlib.suppress(Exception):
+            token.undeclare()
+
+
+def _report(stats: dict[str, Any], prefix: str) -> None:
+    """The final stats: one JSON line on stdout, a summary line on stderr."""
     print(json.dumps(stats), flush=True)
     dropped = stats["duplicates"] + stats["out_of_order"]
     bad = stats["malformed"] + stats["mismatched"]
@@ -694,5 +730,4 @@ def run_recorder(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if stats["received"] == 0:
-        print(f"canflock record: warning: nothing arrived on {recorder.prefix}**", file=sys.stderr)
-    return 0
+        print(f"canflock record: warning: nothing arrived on {prefix}**", file=sys.stderr)

@@ -181,6 +181,11 @@ class LoopStats:
         return text
 
 
+def loop_line(stats: LoopStats | None) -> str:
+    """``stats.format()``, or a note that the node kept no loop statistics."""
+    return stats.format() if stats is not None else "no loop statistics"
+
+
 def duration(seconds: float) -> str:
     """A duration in us, ms or s to three significant digits ("180 us", "1.20 ms")."""
     if math.isnan(seconds):

@@ -6,7 +6,8 @@ for every node:
 
 1. load the rig (scenario file or preset, ``--set`` overrides) and check the node's own
    options; open the node's zenoh session (bridge, gateway) and its bus. Anything wrong there
-   is a ``SetupError``: one line ``canflock: ...`` on stderr and exit code 2, with whatever was
+   is a ``SetupError`` (``canflock.nodes.errors``): one line ``canflock: ...`` on stderr and
+   exit code 2, with whatever was
    opened closed again;
 2. install the one stop-on-signals (``Stop``: SIGINT and SIGTERM end the run cleanly);
 3. put the node on the bus's shared clock (``realtime_clock``), under SCHED_FIFO where the
@@ -24,111 +25,27 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import FrameType
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import can
 import numpy as np
 
 from canflock.nodes.clock import WallClock, reduce_timer_slack
+from canflock.nodes.errors import SetupError, fail
 from canflock.nodes.node import Node, run_realtime
 from canflock.nodes.runfolder import save_outputs
 from canflock.nodes.scheduler import LoopStats
+from canflock.nodes.stop import Stop
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import monotonic_offset
 from canflock.sim_bus.url import BusUnavailableError, BusUrlError, open_bus
 
-
-class SetupError(Exception):
-    """Input or surroundings that keep a process from starting (a bad option or scenario, a
-    bus or zenoh that cannot be opened): printed as one line, exit code 2."""
-
-
-def fail(exc: BaseException) -> int:
-    """Print ``canflock: <exc>`` on stderr; exit code 2."""
-    print(f"canflock: {exc}", file=sys.stderr)
-    return 2
-
-
-# --- stopping --------------------------------------------------------------------------------
-
-
-class Stop:
-    """The one stop-on-signals of a process: a signal of ``signals`` (SIGINT and SIGTERM) sets
-    it. ``stop()`` says whether it is set, ``wait(timeout)`` sleeps until it is (or the time is
-    up). Install it with ``installed()``, which puts the previous handlers back at its end.
-
-    interrupt: while true, a signal also raises KeyboardInterrupt in the main thread, to leave
-    a blocking call at once (``interruptible()`` turns it on for a block). escalate: from the
-    second signal on, raise KeyboardInterrupt (the first asked for a clean stop). notice: called
-    on the first signal (e.g. to say what stopping will do)."""
-
-    def __init__(
-        self,
-        signals: Sequence[signal.Signals] = (signal.SIGINT, signal.SIGTERM),
-        *,
-        escalate: bool = False,
-        notice: Callable[[], None] | None = None,
-    ) -> None:
-        self.signals = tuple(signals)
-        self.escalate = escalate
-        self.notice = notice
-        self.interrupt = False
-        self.count = 0
-        self._event = threading.Event()
-
-    def __call__(self) -> bool:
-        return self._event.is_set()
-
-    def set(self) -> None:
-        """Stop (as a signal would, without its side effects)."""
-        self._event.set()
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Sleep until stopped or ``timeout`` s passed; whether it is stopped."""
-        return self._event.wait(timeout)
-
-    def handle(self, _signum: int, _frame: FrameType | None) -> None:
-        """The signal handler."""
-        self.count += 1
-        first = not self._event.is_set()
-        self._event.set()
-        if first and self.notice is not None:
-            self.notice()
-        if self.interrupt or (self.escalate and not first):
-            raise KeyboardInterrupt
-
-    @contextlib.contextmanager
-    def installed(self) -> Iterator[Stop]:
-        """Handle the signals in this block; the previous handlers afterwards."""
-        old = {s: signal.signal(s, self.handle) for s in self.signals}
-        try:
-            yield self
-        finally:
-            for s, handler in old.items():
-                signal.signal(s, handler)
-
-    def install(self) -> Stop:
-        """Handle the signals from now on, for the rest of the process."""
-        for s in self.signals:
-            signal.signal(s, self.handle)
-        return self
-
-    @contextlib.contextmanager
-    def interruptible(self) -> Iterator[None]:
-        """In this block a signal raises KeyboardInterrupt (a blocking call ends at once)."""
-        was, self.interrupt = self.interrupt, True
-        try:
-            if self():
-                raise KeyboardInterrupt
-            yield
-        finally:
-            self.interrupt = was
+if TYPE_CHECKING:
+    from canflock.nodes.presence import Presence
+    from canflock.nodes.zsession import Mode
 
 
 # --- the bus and the clock -----------------------------------------------------------------
@@ -169,8 +86,8 @@ def realtime_clock(bus: can.BusABC, spin_s: float = 50e-6) -> WallClock:
 # --- the shell -------------------------------------------------------------------------------
 
 
-class ProcessNode(Node, Protocol):
-    """What the shell needs of a node besides ``Node`` (period_s, origin_s, done, step)."""
+class ShellNode(Protocol):
+    """What the shell needs of every node: its outputs and its summary line."""
 
     def statistics(self, loop: dict[str, Any] | None) -> dict[str, Any]:
         """The node's statistics for nodes/<name>.json (loop: the scheduler's summary)."""
@@ -183,6 +100,13 @@ class ProcessNode(Node, Protocol):
     def report(self, loop: LoopStats | None) -> str:
         """The summary line printed at the end."""
         ...
+
+
+class TickNode(Node, ShellNode, Protocol):
+    """A node that ticks on its grid (``run_realtime``): leader, motor, bridge."""
+
+
+N = TypeVar("N", bound=ShellNode)
 
 
 @dataclass
@@ -203,7 +127,7 @@ class Process:
 class ZenohSession:
     """A zenoh session the node needs (opened before its bus): mode and endpoints."""
 
-    mode: str
+    mode: Mode
     connect: Sequence[str]
     listen: Sequence[str] = ()
     config_file: str | None = None
@@ -212,21 +136,21 @@ class ZenohSession:
 def run_node(
     args: argparse.Namespace,
     name: str,
-    build: Callable[[Process], ProcessNode],
+    build: Callable[[Process], N],
+    loop: Callable[[N, Process], LoopStats | None],
     *,
     rig: Callable[[], Rig],
     check: Callable[[Rig], None] | None = None,
     session: ZenohSession | None = None,
     bus_url: str | None = None,
     realtime: bool = False,
-    loop: Callable[[ProcessNode, Process], LoopStats | None] | None = None,
 ) -> int:
     """Run one node process (see the module docstring); its exit code.
 
     rig: loads the rig (raises SetupError, ScenarioFileError); check: the node's own option
     checks (SetupError); session: the zenoh session the node works with; bus_url: the bus
     (default: the rig's); realtime: the rig's spin and SCHED_FIFO priority (leader, motors);
-    loop: the node's own run loop (default: ``run_realtime`` on its tick grid)."""
+    loop: how the node runs (``ticks``: on its grid; or the node's own loop)."""
     from canflock.nodes.zsession import ZenohSetupError
     from canflock.rig.scenario_file import ScenarioFileError
 
@@ -254,7 +178,7 @@ def run_node(
         _shutdown(proc, None)
         return fail(exc)
     try:
-        stats = (loop or _ticks)(node, proc)
+        stats = loop(node, proc)
     finally:
         _shutdown(proc, presence)
     summary = stats.summary() if stats is not None else None
@@ -263,7 +187,8 @@ def run_node(
     return 0 if wrote else 1
 
 
-def _ticks(node: ProcessNode, proc: Process) -> LoopStats:
+def ticks(node: TickNode, proc: Process) -> LoopStats:
+    """Run a node on its tick grid until it is done or stopped (``run_realtime``)."""
     return run_realtime(node, proc.clock, proc.stop)
 
 
@@ -272,29 +197,28 @@ def _open_session(spec: ZenohSession | None) -> Any:
         return None
     from canflock.nodes.zsession import open_session
 
-    return open_session(spec.mode, spec.connect, spec.listen, spec.config_file)  # type: ignore[arg-type]
+    return open_session(spec.mode, spec.connect, spec.listen, spec.config_file)
 
 
-def _announce(proc: Process) -> Any:
-    """The node's presence: its token on its own session, or a Presence of --zenoh."""
+def _announce(proc: Process) -> Presence:
+    """The node's presence: its token on its own session, or on a client session of the
+    --zenoh endpoints (none: no presence)."""
     from canflock.nodes.presence import Presence
-    from canflock.nodes.zsession import rig_key
 
-    if proc.session is not None:
-        return proc.session.liveliness().declare_token(rig_key(proc.args.rig, "nodes", proc.name))
     args = proc.args
+    if proc.session is not None:
+        return Presence.on(proc.session, args.rig, proc.name)
     return Presence(args.rig, proc.name, args.zenoh, args.zenoh_config)
 
 
-def _shutdown(proc: Process, presence: Any) -> None:
+def _shutdown(proc: Process, presence: Presence | None) -> None:
     """Undo what build declared, close the bus, withdraw the presence, close zenoh."""
     if proc.on_close is not None:
         with contextlib.suppress(Exception):
             proc.on_close()
     proc.bus.shutdown()
     if presence is not None:
-        with contextlib.suppress(Exception):
-            (presence.close if hasattr(presence, "close") else presence.undeclare)()
+        presence.close()
     _close(proc.session)
 
 

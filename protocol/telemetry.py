@@ -54,6 +54,7 @@ class Channel:
     kind: Kind
     shape: tuple[str, ...]
     content: str
+    columns: tuple[str, ...] = ()  # names of the leading values of a vector, in order
 
     @property
     def per_follower(self) -> bool:
@@ -69,6 +70,10 @@ class Channel:
         """The array shape for n followers and m sync errors."""
         return tuple(size(d, n, m) for d in self.shape)
 
+    def column(self, name: str) -> int:
+        """The index of the named value (``columns``)."""
+        return self.columns.index(name)
+
 
 SCHEMA: tuple[Channel, ...] = (
     Channel("sync/matrix", Kind.MATRIX, ("n+1", "n+1"), "D, D_ij = theta_i - theta_j (eq. 4)"),
@@ -76,13 +81,15 @@ SCHEMA: tuple[Channel, ...] = (
             "E = (A o D) 1 (eq. 5) for the rig's topology"),
     Channel("sync/errors", Kind.SYNC, ("m",), "the sync errors E_i in the scenario's reading"),
     Channel("sync/tracking", Kind.TRACKING, ("n",), "e_i = theta_0 - theta_i"),
-    Channel("sync/J", Kind.COST, ("3",), "[J so far, time since the start (s), J weight]"),
-    Channel("leader/state", Kind.LEADER, ("2",), "[theta_0, omega_0]"),
+    Channel("sync/J", Kind.COST, ("3",), "[J so far, time since the start (s), J weight]",
+            ("J", "since_s", "weight")),
+    Channel("leader/state", Kind.LEADER, ("2",), "[theta_0, omega_0]", ("theta", "omega")),
     Channel("motor/{i}/state", Kind.MOTOR, ("4",),
-            "[theta_i, omega_i, u_i, age of the state (s)]"),
+            "[theta_i, omega_i, u_i, age of the state (s)]", ("theta", "omega", "u", "age_s")),
     Channel("bus/stats", Kind.BUS, ("5+n",),
             "[load, frames/s, rejected, lost, reference frames/s, then per follower the "
-            "reference age at use p50 (s)]"),
+            "reference age at use p50 (s)]",
+            ("load", "frames_per_s", "rejected", "lost", "references_per_s")),
 )  # fmt: skip
 BY_KIND: dict[Kind, Channel] = {c.kind: c for c in SCHEMA}
 #: the key of every kind that has one key (all but MOTOR)

@@ -23,9 +23,10 @@ SocketCAN and python-can's ``virtual`` bus offer none of them: their frames carr
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-import can
+if TYPE_CHECKING:
+    import can
 
 
 @runtime_checkable

@@ -91,7 +91,7 @@ def check_vcan() -> None:
 
 
 def _demo(req: RunRequest, bus_url: str | None) -> PointResult:
-    from canflock.nodes.supervisor import run_demo
+    from canflock.nodes.demo import run_demo
 
     if req.run_dir.exists():  # left by an interrupted attempt
         shutil.rmtree(req.run_dir)

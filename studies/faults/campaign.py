@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from canflock.nodes.supervisor import RunContext, run_demo
+from canflock.nodes.demo import RunContext, run_demo
 from canflock.protocol.ids import EmcyReason
 from canflock.rig.rig import Rig
 

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from canflock.nodes import gateway
+from canflock.protocol import gateway
 from canflock.nodes import recorder as rec_mod
 from canflock.nodes.clock import SteppedClock
 from canflock.nodes.leader import LeaderNode

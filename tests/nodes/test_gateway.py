@@ -21,7 +21,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from canflock.nodes import gateway as gwm
-from canflock.nodes.gateway import Frame, Gateway, PayloadError, decode, encode, parse_filter
+from canflock.nodes.gateway import Gateway, parse_filter
+from canflock.protocol import gateway as wire
+from canflock.protocol.gateway import Frame, PayloadError, decode, encode
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.sim_bus.url import open_bus
 
@@ -39,7 +41,7 @@ def frames(draw: st.DrawFn) -> Frame:
         dlc = draw(st.integers(0, 8))
         return Frame(ts, fid, b"", extended, remote=True, dlc=dlc)
     if kind == "fd":
-        n = draw(st.sampled_from(sorted(gwm.FD_LENGTHS)))
+        n = draw(st.sampled_from(sorted(wire.FD_LENGTHS)))
         data = draw(st.binary(min_size=n, max_size=n))
         return Frame(ts, fid, data, extended, fd=True, brs=draw(st.booleans()), dlc=n)
     data = draw(st.binary(max_size=8))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from canflock.cli.supervise import SuperviseConfig, supervise
+from canflock.nodes.supervise import SuperviseConfig, supervise
 from canflock.protocol import ids
 from canflock.protocol.ids import MotorStatus
 from canflock.rig import scenario_file as sf

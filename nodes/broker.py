@@ -1,0 +1,96 @@
+"""``canflock bus serve``: the broker of a simulated CAN segment as a process of its own.
+
+It serves ``canflock.sim_bus.broker.Broker`` on the segment's Unix socket (nodes join it as
+``simbus:<name>``), writes every frame to the bus log (``canflock.nodes.buslog``: candump
+format, whole lines even on a full disk or a kill -9) and, when it stops (SIGINT, SIGTERM or
+its duration), its statistics (JSON, written whole or not at all).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from canflock.nodes import runfolder
+from canflock.nodes.buslog import BusLog
+from canflock.nodes.clock import Clock, WallClock
+from canflock.nodes.errors import SetupError
+from canflock.nodes.stop import Stop
+from canflock.sim_bus.broker import Broker
+from canflock.sim_bus.config import BusConfig
+
+WHO = "canflock bus serve"
+
+
+@dataclass(frozen=True)
+class BrokerConfig:
+    """What ``serve`` runs: the segment (name and socket), its bus, the files it writes and how
+    long it runs (None: until stopped)."""
+
+    name: str
+    path: Path
+    bus: BusConfig
+    log: Path | None = None
+    stats_out: Path | None = None
+    duration_s: float | None = None
+    quiet: bool = False
+
+
+def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
+    """Run the segment until SIGINT, SIGTERM or the duration; its exit code (SetupError when
+    the log cannot be written)."""
+    clock = clock or WallClock(spin_s=0.0)
+    writer = _open_log(cfg.log)
+    try:
+        broker = Broker(cfg.path, cfg.bus, on_frame=writer.on_message_received if writer else None)
+    except OSError as exc:
+        if writer:
+            writer.stop()
+        print(f"{WHO}: cannot serve {cfg.path}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    stop = Stop().install()
+    end = None if cfg.duration_s is None else clock.now() + cfg.duration_s
+    _say(cfg, f"{WHO}: simbus:{cfg.name} at {cfg.path}, {cfg.bus.bitrate} bit/s "
+         f"({cfg.bus.stuffing} stuffing); Ctrl-C stops")  # fmt: skip
+    try:
+        broker.serve(lambda: stop() or (end is not None and clock.now() >= end))
+    finally:
+        snapshot = _close(broker, writer, cfg.stats_out)
+    b = snapshot["bus"]
+    _say(cfg, f"{WHO}: stopped; {b['frames']} frames, load {100 * b['load']:.1f} %, "
+         f"{b['error_frames']} error frames, {b['lost_frames']} lost")  # fmt: skip
+    return 0
+
+
+def _open_log(path: Path | None) -> BusLog | None:
+    if path is None:
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return BusLog(path, channel="simbus", who=WHO)
+    except OSError as exc:
+        raise SetupError(f"cannot write the log {path}: {exc}") from None
+
+
+def _close(broker: Broker, writer: BusLog | None, stats_out: Path | None) -> dict[str, Any]:
+    """Stop the log, close the segment, write the statistics; the statistics."""
+    snapshot = broker.control({"op": "stats"})
+    if writer:
+        writer.stop()
+        snapshot["log"] = writer.stats()
+    broker.close()
+    if stats_out is not None:
+        try:
+            stats_out.parent.mkdir(parents=True, exist_ok=True)
+            runfolder.write_text(stats_out, json.dumps(snapshot, indent=1, default=str))
+        except OSError as exc:
+            print(f"{WHO}: cannot write {stats_out}: {exc}", file=sys.stderr)
+    return snapshot
+
+
+def _say(cfg: BrokerConfig, line: str) -> None:
+    if not cfg.quiet:
+        print(line, flush=True)
