@@ -34,6 +34,11 @@ def add_recorder_args(p: argparse.ArgumentParser, *, live: bool) -> None:
         metavar="FILE",
         help="a scenario TOML file or preset: the followers and the sync reading",
     )
+    _add_zenoh_args(p)
+    _add_output_args(p, live=live)
+
+
+def _add_zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--connect",
         action="append",
@@ -54,6 +59,9 @@ def add_recorder_args(p: argparse.ArgumentParser, *, live: bool) -> None:
         help="give up (exit 2) if zenoh or the bridge's config do not answer "
         "within S seconds (default 10)",
     )
+
+
+def _add_output_args(p: argparse.ArgumentParser, *, live: bool) -> None:
     if live:
         p.add_argument(
             "--connect-viewer",

@@ -319,35 +319,88 @@ def run_batch(
                 theta[i + 1] = x1[i]
                 omega[i + 1] = x2[i]
             law_all(code, p, g, theta, omega, z, dt, u)
-            for i in range(n + 1):
-                theta_out[bi, i, k] = theta[i]
-                omega_out[bi, i, k] = omega[i]
-            for i in range(n):
-                cur_out[bi, i, k] = cur[i]
-                u_out[bi, i, k] = u[i]
+            _store(theta_out[bi], omega_out[bi], cur_out[bi], u_out[bi], k, theta, omega, cur, u)
             if k == K:
                 break
-            for i in range(n):
-                x1[i], x2[i], cur[i] = plant_advance(
-                    reduced, x1[i], x2[i], cur[i], u[i], h, substeps,
-                    a_tab[ti, i], b_tab[ti, i], w_tab[ti, i], 2 * k * substeps,
-                    elec[bi, i, 0], elec[bi, i, 1],
-                )  # fmt: skip
-            for i in range(n):
-                if not (abs(x1[i]) < limit and abs(x2[i]) < limit and abs(cur[i]) < limit):
-                    stop = k + 1
+            _advance(reduced, x1, x2, cur, u, h, substeps, a_tab[ti], b_tab[ti], w_tab[ti], k,
+                     elec[bi])  # fmt: skip
+            if _beyond(x1, x2, cur, limit):
+                stop = k + 1
             if stop >= 0:
                 # the reference row stays valid; every follower sample from here on is NaN
+                _nan_from(theta_out[bi, 1:], omega_out[bi, 1:], cur_out[bi], u_out[bi], stop)
                 for kk in range(stop, K + 1):
                     theta_out[bi, 0, kk] = ref_tab[ri, 0, kk]
                     omega_out[bi, 0, kk] = ref_tab[ri, 1, kk]
-                    for i in range(n):
-                        theta_out[bi, i + 1, kk] = np.nan
-                        omega_out[bi, i + 1, kk] = np.nan
-                        cur_out[bi, i, kk] = np.nan
-                        u_out[bi, i, kk] = np.nan
                 break
         diverged[bi] = stop
+
+
+@njit(cache=True, inline="always")
+def _advance(
+    reduced: bool,
+    x1: np.ndarray,
+    x2: np.ndarray,
+    cur: np.ndarray,
+    u: np.ndarray,
+    h: float,
+    substeps: int,
+    a: np.ndarray,
+    b: np.ndarray,
+    w: np.ndarray,
+    k: int,
+    elec: np.ndarray,
+) -> None:
+    """Every follower's plant over period k with its u held (tables (n, S), elec (n, 2))."""
+    for i in range(x1.shape[0]):
+        x1[i], x2[i], cur[i] = plant_advance(
+            reduced, x1[i], x2[i], cur[i], u[i], h, substeps,
+            a[i], b[i], w[i], 2 * k * substeps, elec[i, 0], elec[i, 1],
+        )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _beyond(x1: np.ndarray, x2: np.ndarray, cur: np.ndarray, limit: float) -> bool:
+    """True when a follower's state left +-limit or is not finite (the run diverged)."""
+    for i in range(x1.shape[0]):
+        if not (abs(x1[i]) < limit and abs(x2[i]) < limit and abs(cur[i]) < limit):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _store(
+    theta_out: np.ndarray,
+    omega_out: np.ndarray,
+    cur_out: np.ndarray,
+    u_out: np.ndarray,
+    k: int,
+    theta: np.ndarray,
+    omega: np.ndarray,
+    cur: np.ndarray,
+    u: np.ndarray,
+) -> None:
+    """Sample k of one scenario: the rig state (reference row 0), currents and u."""
+    for i in range(theta.shape[0]):
+        theta_out[i, k] = theta[i]
+        omega_out[i, k] = omega[i]
+    for i in range(u.shape[0]):
+        cur_out[i, k] = cur[i]
+        u_out[i, k] = u[i]
+
+
+@njit(cache=True, inline="always")
+def _nan_from(
+    theta_out: np.ndarray, omega_out: np.ndarray, cur_out: np.ndarray, u_out: np.ndarray, k0: int
+) -> None:
+    """Every follower sample from k0 on is NaN (a diverged run): arrays (n, K+1)."""
+    n, K1 = u_out.shape
+    for kk in range(k0, K1):
+        for i in range(n):
+            theta_out[i, kk] = np.nan
+            omega_out[i, kk] = np.nan
+            cur_out[i, kk] = np.nan
+            u_out[i, kk] = np.nan
 
 
 # --- the network kernel (one scenario, every follower on its own view of the bus) ---------------
@@ -429,23 +482,14 @@ def run_network(
     reduced = plant == PLANT_REDUCED
     for k in range(K + 1):
         for i in range(n):
-            theta_out[i, k] = x1[i]
-            omega_out[i, k] = x2[i]
-            cur_out[i, k] = cur[i]
+            theta_out[i, k], omega_out[i, k], cur_out[i, k] = x1[i], x2[i], cur[i]
         for i in range(n):
             md = mode[i, k]
             if md == MODE_TRACKING:
                 theta[0] = theta0[i, k]
                 omega[0] = omega0[i, k]
-                for j in range(n):
-                    if j != i and adj[i + 1, j + 1] != 0.0:
-                        m = nbr_tick[i, j, k]
-                        if m < 0:
-                            theta[j + 1] = x0[j, 0]
-                            omega[j + 1] = x0[j, 1]
-                        else:
-                            theta[j + 1] = wire_value(theta_out[j, m], q_angle)
-                            omega[j + 1] = wire_value(omega_out[j, m], q_speed)
+                _neighbours(i, k, adj, nbr_tick, x0, theta_out, omega_out, q_angle, q_speed,
+                            theta, omega)  # fmt: skip
                 theta[i + 1] = x1[i]
                 omega[i + 1] = x2[i]
                 ui = law_one(code, p, adj, i + 1, theta, omega, z, dt)
@@ -459,21 +503,39 @@ def run_network(
             u_out[i, k] = ui
         if k == K:
             break
-        for i in range(n):
-            x1[i], x2[i], cur[i] = plant_advance(
-                reduced, x1[i], x2[i], cur[i], u[i], h, substeps,
-                a_tab[i], b_tab[i], w_tab[i], 2 * k * substeps, elec[i, 0], elec[i, 1],
-            )  # fmt: skip
-        for i in range(n):
-            if not (abs(x1[i]) < limit and abs(x2[i]) < limit and abs(cur[i]) < limit):
-                for kk in range(k + 1, K + 1):
-                    for ii in range(n):
-                        theta_out[ii, kk] = np.nan
-                        omega_out[ii, kk] = np.nan
-                        cur_out[ii, kk] = np.nan
-                        u_out[ii, kk] = np.nan
-                return k + 1
+        _advance(reduced, x1, x2, cur, u, h, substeps, a_tab, b_tab, w_tab, k, elec)
+        if _beyond(x1, x2, cur, limit):
+            _nan_from(theta_out, omega_out, cur_out, u_out, k + 1)
+            return k + 1
     return -1
+
+
+@njit(cache=True, inline="always")
+def _neighbours(
+    i: int,
+    k: int,
+    adj: np.ndarray,
+    nbr_tick: np.ndarray,
+    x0: np.ndarray,
+    theta_out: np.ndarray,
+    omega_out: np.ndarray,
+    q_angle: np.ndarray,
+    q_speed: np.ndarray,
+    theta: np.ndarray,
+    omega: np.ndarray,
+) -> None:
+    """Into theta, omega: what follower i knows at tick k of the followers its law listens
+    to: the wire values of their latest received state, or their initial state before one."""
+    n = x0.shape[0]
+    for j in range(n):
+        if j != i and adj[i + 1, j + 1] != 0.0:
+            m = nbr_tick[i, j, k]
+            if m < 0:
+                theta[j + 1] = x0[j, 0]
+                omega[j + 1] = x0[j, 1]
+            else:
+                theta[j + 1] = wire_value(theta_out[j, m], q_angle)
+                omega[j + 1] = wire_value(omega_out[j, m], q_speed)
 
 
 @njit(cache=True)

@@ -153,6 +153,52 @@ def _held(t: np.ndarray, ts: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v[k]
 
 
+def _trajectory(
+    s: Scenario,
+    views: NetworkViews,
+    stop: int,
+    samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tables: tuple[np.ndarray, np.ndarray],
+) -> Trajectory:
+    """The run on the lockstep simulator's grid: each follower's (theta, omega, current, u)
+    samples, taken at its own phase, interpolated (u held) onto the control grid, the
+    reference in row 0; NaN from a divergence at tick ``stop`` on (-1: none)."""
+    theta, omega, current, u = samples
+    n, K1 = u.shape
+    t = control_grid(s)
+    ref = s.reference.evaluate(t)
+    grid_theta = np.empty((n + 1, K1))
+    grid_omega = np.empty((n + 1, K1))
+    grid_cur = np.empty((n, K1))
+    grid_u = np.empty((n, K1))
+    grid_theta[0], grid_omega[0] = ref[0], ref[1]
+    for i in range(n):
+        ts = t + views.phase_s[i]
+        grid_theta[i + 1] = _on_grid(t, ts, theta[i])
+        grid_omega[i + 1] = _on_grid(t, ts, omega[i])
+        grid_cur[i] = _on_grid(t, ts, current[i])
+        grid_u[i] = _held(t, ts, u[i])
+    if stop >= 0:  # NaN from the divergence on, as the lockstep simulator leaves it
+        grid_theta[1:, stop:] = np.nan
+        grid_omega[1:, stop:] = np.nan
+        grid_cur[:, stop:] = np.nan
+        grid_u[:, stop:] = np.nan
+    ctrl_cols = slice(0, None, 2 * s.rates.substeps)
+    a_tab, b_tab = tables
+    return Trajectory(
+        scenario=s,
+        t=t,
+        theta=grid_theta,
+        omega=grid_omega,
+        accel_ref=ref[2],
+        u=grid_u,
+        current=grid_cur,
+        a=a_tab[:, ctrl_cols],
+        b=b_tab[:, ctrl_cols],
+        diverged_at_s=None if stop < 0 else float(t[stop]),
+    )
+
+
 def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) -> NetworkRun:
     """Run ``scenario`` with every follower on its own view (see the module docstring).
 
@@ -196,36 +242,7 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
     )
     t = control_grid(s)
     diverged = None if stop < 0 else float(t[stop])
-    ref = s.reference.evaluate(t)
-    grid_theta = np.empty((n + 1, K + 1))
-    grid_omega = np.empty((n + 1, K + 1))
-    grid_cur = np.empty((n, K + 1))
-    grid_u = np.empty((n, K + 1))
-    grid_theta[0], grid_omega[0] = ref[0], ref[1]
-    for i in range(n):
-        ts = t + views.phase_s[i]
-        grid_theta[i + 1] = _on_grid(t, ts, theta[i])
-        grid_omega[i + 1] = _on_grid(t, ts, omega[i])
-        grid_cur[i] = _on_grid(t, ts, current[i])
-        grid_u[i] = _held(t, ts, u[i])
-    if stop >= 0:  # NaN from the divergence on, as the lockstep simulator leaves it
-        grid_theta[1:, stop:] = np.nan
-        grid_omega[1:, stop:] = np.nan
-        grid_cur[:, stop:] = np.nan
-        grid_u[:, stop:] = np.nan
-    ctrl_cols = slice(0, None, 2 * s.rates.substeps)
-    traj = Trajectory(
-        scenario=s,
-        t=t,
-        theta=grid_theta,
-        omega=grid_omega,
-        accel_ref=ref[2],
-        u=grid_u,
-        current=grid_cur,
-        a=a_tab[:, ctrl_cols],
-        b=b_tab[:, ctrl_cols],
-        diverged_at_s=diverged,
-    )
+    traj = _trajectory(s, views, stop, (theta, omega, current, u), (a_tab, b_tab))
     return NetworkRun(
         scenario=s,
         phase_s=views.phase_s,

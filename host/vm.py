@@ -380,49 +380,59 @@ def run_in_vm(
         script.write_text(guest_script(command, cfg, trees, status, numba))
         run_cfg = replace(cfg, rwdirs=(*cfg.rwdirs, Path(tmp)))
         argv = vng_argv(vng, kernel, run_cfg, script, disks)
-        env = dict(os.environ)
-        env["PATH"] = f"{Path(vng).parent}:{env.get('PATH', '')}"  # vng runs virtme-run
         how = "kvm" if cfg.kvm else "emulated"
         ifs = ", ".join(cfg.interfaces) or "none"
         log(f"vcan-vm: booting {kernel.name} ({how}, {cfg.cpus} CPUs, {cfg.memory}); {ifs}")
         console = Path(tmp) / "console"
         start = time.monotonic()
-        with console.open("w") as err:
-            # through pipes, never our own descriptors: qemu reopens its stdout and truncates
-            # a file behind it (a CI log would lose everything before the VM)
-            proc = subprocess.Popen(
-                argv,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                env=env,
-                start_new_session=True,
-            )
-            assert proc.stdout is not None and proc.stderr is not None
-            copies = [
-                _forward(proc.stdout, [stdout]),
-                _forward(proc.stderr, [err, stderr] if cfg.verbose else [err]),
-            ]
-            try:
-                proc.wait(timeout=cfg.timeout_s)
-                for c in copies:
-                    c.join(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-                log(f"vcan-vm: timed out after {cfg.timeout_s:.0f} s; the VM was stopped")
-                return EXIT_TIMEOUT
-            except KeyboardInterrupt:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-                raise
+        vng_code = _boot(argv, vng, cfg, console, stdout, stderr)
+        if vng_code is None:
+            log(f"vcan-vm: timed out after {cfg.timeout_s:.0f} s; the VM was stopped")
+            return EXIT_TIMEOUT
         took = time.monotonic() - start
         if status.exists():
             code = int(status.read_text().strip() or EXIT_VM_FAILED)
             log(f"vcan-vm: the command exited with {code} after {took:.0f} s in the VM")
             return code
-        log(f"vcan-vm: the VM stopped (vng exit {proc.returncode}) before the command finished:")
+        log(f"vcan-vm: the VM stopped (vng exit {vng_code}) before the command finished:")
         tail = console.read_text(errors="replace").strip().splitlines()[-20:]
         for line in tail:
             log(f"  | {line}")
         return EXIT_VM_FAILED
+
+
+def _boot(
+    argv: list[str], vng: str, cfg: VmConfig, console: Path, stdout: IO[str], stderr: IO[str]
+) -> int | None:
+    """Run the VM to its end; vng's exit code, None when it timed out (and was killed)."""
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(vng).parent}:{env.get('PATH', '')}"  # vng runs virtme-run
+    with console.open("w") as err:
+        # through pipes, never our own descriptors: qemu reopens its stdout and truncates
+        # a file behind it (a CI log would lose everything before the VM)
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+            start_new_session=True,
+        )
+        assert proc.stdout is not None and proc.stderr is not None
+        copies = [
+            _forward(proc.stdout, [stdout]),
+            _forward(proc.stderr, [err, stderr] if cfg.verbose else [err]),
+        ]
+        try:
+            proc.wait(timeout=cfg.timeout_s)
+            for c in copies:
+                c.join(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            return None
+        except KeyboardInterrupt:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            raise
+    return proc.returncode

@@ -250,35 +250,96 @@ def _read(source: str) -> tuple[str, Path | None, dict[str, Any]]:
         raise SweepError(label, "", f"is not valid TOML ({exc})") from None
 
 
+class _Fields:
+    """The top-level keys of a sweep file, each read with its type checked."""
+
+    def __init__(self, label: str, raw: dict[str, Any]) -> None:
+        self.label, self.raw = label, raw
+        for key in raw:
+            if key not in TOP_KEYS:
+                raise SweepError(label, key, f"unknown key (known: {', '.join(TOP_KEYS)})")
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any, what: str) -> Any:
+        value = self.raw.get(key, default)
+        bad_bool = isinstance(value, bool) and kind is not bool and value is not default
+        if value is not default and (not isinstance(value, kind) or bad_bool):
+            raise SweepError(self.label, key, f"must be {what}")
+        return value
+
+    def positive(self, key: str, what: str, default: Any = None) -> float | None:
+        value = self.get(key, (int, float), default, what)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise SweepError(self.label, key, f"must be > 0 (got {value})")
+        return None if value is None else float(value)
+
+    def count(self, key: str, default: int, low: int, given: int | None = None) -> int:
+        value = self.get(key, int, default, f"an integer >= {low}")
+        value = given if given is not None else value
+        if value < low:
+            raise SweepError(self.label, key, f"must be >= {low} (got {value})")
+        return int(value)
+
+
 def load_sweep(
     source: str, *, modes: tuple[str, ...] | None = None, repetitions: int | None = None
 ) -> Sweep:
     """Parse and check a sweep file or shipped sweep; ``modes`` and ``repetitions`` replace
     the file's. Raises SweepError. ``experiment_plan.plan`` builds (and checks) the points."""
     label, path, raw = _read(source)
-    for key in raw:
-        if key not in TOP_KEYS:
-            raise SweepError(label, key, f"unknown key (known: {', '.join(TOP_KEYS)})")
-
-    def get(key: str, kind: type | tuple[type, ...], default: Any, what: str) -> Any:
-        value = raw.get(key, default)
-        bad_bool = isinstance(value, bool) and kind is not bool and value is not default
-        if value is not default and (not isinstance(value, kind) or bad_bool):
-            raise SweepError(label, key, f"must be {what}")
-        return value
-
-    base = get("base", str, None, "a preset name or a scenario file (a string)")
+    f = _Fields(label, raw)
+    base = f.get("base", str, None, "a preset name or a scenario file (a string)")
     if base is None:
         raise SweepError(label, "base", "missing (a preset name or a scenario file)")
+    base_label, base_data = _base(label, path, base)
+    chosen = _modes(label, raw, modes)
+    reps = f.count("repetitions", 1, 1, repetitions)
+    seed = f.count("seed", 0, 0)
+    duration = f.positive("duration_s", "a number of seconds > 0")
+    max_util = f.get("max_utilization", (int, float), None, "a number > 0")
+    if max_util is not None and not max_util > 0:
+        raise SweepError(label, "max_utilization", f"must be > 0 (got {max_util})")
+    fixed = f.get("set", dict, {}, "a table of overrides ([set])")
+    axes = _axes(label, f.get("axis", list, [], "an array of tables ([[axis]])"))
+    zipped = f.get("zip", bool, False, "true or false")
+    if zipped and len({len(a.values) for a in axes}) > 1:
+        lens = ", ".join(f"axis {a.index}: {len(a.values)}" for a in axes)
+        raise SweepError(label, "zip", f"zipped axes need equal lengths ({lens})")
+    default_name = path.stem if path is not None else source
+    return Sweep(
+        source=label,
+        path=path,
+        name=f.get("name", str, default_name, "a string"),
+        description=f.get("description", str, "", "a string"),
+        base=base,
+        base_label=base_label,
+        base_data=base_data,
+        modes=chosen,
+        repetitions=reps,
+        seed=seed,
+        duration_s=duration,
+        zip=zipped,
+        rrd=f.get("rrd", bool, False, "true or false"),
+        max_utilization=None if max_util is None else float(max_util),
+        fixed=tuple(flatten(fixed)),
+        axes=axes,
+    )
+
+
+def _base(label: str, path: Path | None, base: str) -> tuple[str, dict[str, Any]]:
+    """(label, data) of the base scenario; a relative path is relative to the sweep file."""
     base_source = base
     if path is not None and base not in scenario_file.preset_names():
         candidate = Path(base)
         if not candidate.is_absolute():
             base_source = str(path.parent / candidate)
     try:
-        base_label, base_data = scenario_file.load_raw(base_source)
+        return scenario_file.load_raw(base_source)
     except scenario_file.ScenarioFileError as exc:
         raise SweepError(label, f"base {base!r}", str(exc)) from None
+
+
+def _modes(label: str, raw: dict[str, Any], modes: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The modes of the file (``mode`` or ``modes``), or the ones given instead."""
     if "mode" in raw and "modes" in raw:
         raise SweepError(label, "modes", "give mode or modes, not both")
     file_modes = raw.get("modes", [raw["mode"]] if "mode" in raw else ["virtual"])
@@ -290,21 +351,11 @@ def load_sweep(
             raise SweepError(label, "mode", f"unknown mode {m!r} (choose from {', '.join(MODES)})")
     if len(set(chosen)) != len(chosen):
         raise SweepError(label, "modes", "a mode is listed twice")
-    reps = get("repetitions", int, 1, "an integer >= 1")
-    reps = repetitions if repetitions is not None else reps
-    if reps < 1:
-        raise SweepError(label, "repetitions", f"must be >= 1 (got {reps})")
-    seed = get("seed", int, 0, "an integer >= 0")
-    if seed < 0:
-        raise SweepError(label, "seed", f"must be >= 0 (got {seed})")
-    duration = get("duration_s", (int, float), None, "a number of seconds > 0")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise SweepError(label, "duration_s", f"must be > 0 (got {duration})")
-    max_util = get("max_utilization", (int, float), None, "a number > 0")
-    if max_util is not None and not max_util > 0:
-        raise SweepError(label, "max_utilization", f"must be > 0 (got {max_util})")
-    fixed = get("set", dict, {}, "a table of overrides ([set])")
-    axes_raw = get("axis", list, [], "an array of tables ([[axis]])")
+    return chosen
+
+
+def _axes(label: str, axes_raw: list[Any]) -> tuple[Axis, ...]:
+    """The axes, each checked, with labels that are unique and name no result column."""
     axes = tuple(_axis(label, k + 1, a) for k, a in enumerate(axes_raw))
     seen: dict[str, int] = {}
     for a in axes:
@@ -315,29 +366,7 @@ def load_sweep(
                 label, f"axis {a.index}", f"label {a.label!r} is used by axis {seen[a.label]}"
             )
         seen[a.label] = a.index
-    zipped = get("zip", bool, False, "true or false")
-    if zipped and len({len(a.values) for a in axes}) > 1:
-        lens = ", ".join(f"axis {a.index}: {len(a.values)}" for a in axes)
-        raise SweepError(label, "zip", f"zipped axes need equal lengths ({lens})")
-    default_name = path.stem if path is not None else source
-    return Sweep(
-        source=label,
-        path=path,
-        name=get("name", str, default_name, "a string"),
-        description=get("description", str, "", "a string"),
-        base=base,
-        base_label=base_label,
-        base_data=base_data,
-        modes=chosen,
-        repetitions=reps,
-        seed=seed,
-        duration_s=None if duration is None else float(duration),
-        zip=zipped,
-        rrd=get("rrd", bool, False, "true or false"),
-        max_utilization=None if max_util is None else float(max_util),
-        fixed=tuple(flatten(fixed)),
-        axes=axes,
-    )
+    return axes
 
 
 def _axis(label: str, index: int, raw: Any) -> Axis:

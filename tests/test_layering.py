@@ -1,46 +1,176 @@
-"""Dependencies point one way: nodes -> sim_bus -> protocol; nodes -> control (STYLE.md)."""
+"""Dependencies point one way (STYLE.md): an allowed-imports table over every package, no
+package imports the command line, and no import cycle between modules, counting imports
+inside functions and under TYPE_CHECKING."""
 
 from __future__ import annotations
 
 import ast
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
+
+from tests.source import PACKAGES, ROOT, sources
+
 STDLIB = set(sys.stdlib_module_names)
-ALLOWED = {
-    "protocol": {"canflock.protocol", "cantools", "numpy"},
-    "control": {"canflock.control", "numpy", "numba"},
-    "sim_bus": {"canflock.sim_bus", "can", "numpy"},
-}
-# I/O the pure packages must not touch even though it is in the standard library
+#: what each package may import besides the standard library: canflock packages (by folder)
+#: and third-party distributions (by top-level module). Lower layers first.
+ALLOWED: dict[str, set[str]] = {
+    "protocol": {"cantools", "numpy"},
+    "control": {"numpy", "numba"},
+    "sim_bus": {"can", "numpy"},
+    "rig": {"protocol", "control", "sim_bus", "pydantic", "tomli_w"},
+    "recording": {"protocol", "numpy", "rerun", "pyarrow", "matplotlib"},
+    "nodes": {
+        "protocol", "control", "sim_bus", "rig", "recording",
+        "can", "numpy", "zenoh", "rerun", "tomli_w",
+    },
+    "studies": {
+        "protocol", "control", "sim_bus", "rig", "recording", "nodes", "host",
+        "can", "numpy", "matplotlib", "jinja2", "tomli_w",
+    },
+    "host": {"sim_bus"},
+    "cli": {
+        "protocol", "control", "sim_bus", "rig", "recording", "nodes", "studies", "host",
+        "can", "numpy", "rich", "rerun",
+    },
+}  # fmt: skip
+#: standard-library I/O that the pure packages must not touch
 FORBIDDEN_STDLIB = {
     "control": {"time", "socket", "os", "io", "pathlib", "subprocess", "threading", "asyncio"},
     "protocol": {"time", "socket", "subprocess", "threading", "asyncio"},
+    "rig": {"time", "socket", "subprocess", "threading", "asyncio"},
 }
 
 
-def imports(path: Path) -> set[str]:
+def module_name(path: Path) -> str:
+    """canflock.<package>.<module> of a source file."""
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(["canflock", *parts])
+
+
+def imports(path: Path) -> Iterator[str]:
+    """Every module a file imports, anywhere in it (functions and TYPE_CHECKING included);
+    ``from canflock.x import y`` gives canflock.x.y when y is a module of ours."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    names: set[str] = set()
+    package = module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else None
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-    return names
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolve against the file's package
+                pkg = (package or module_name(path)).split(".")
+                base = ".".join([*pkg[: len(pkg) - node.level + 1], *([base] if base else [])])
+            yield base
+            for alias in node.names:
+                yield f"{base}.{alias.name}"
 
 
-def test_packages_import_only_what_their_layer_allows() -> None:
+MODULES = {module_name(p): p for p in sources()}
+
+
+def ours(name: str) -> str | None:
+    """The canflock module ``name`` refers to (itself or its package), None if not ours."""
+    while name and name not in MODULES:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def package_of(module: str) -> str:
+    return module.split(".")[1]
+
+
+def test_every_package_is_in_the_table() -> None:
+    assert set(ALLOWED) == set(PACKAGES)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_packages_import_only_what_their_layer_allows(package: str) -> None:
     problems = []
-    for package, allowed in ALLOWED.items():
-        for path in (ROOT / package).rglob("*.py"):
-            for name in imports(path):
-                top = name.split(".")[0]
-                if top in STDLIB and top != "canflock":
-                    if top in FORBIDDEN_STDLIB.get(package, set()):
-                        problems.append(f"{path.relative_to(ROOT)} imports {name} (I/O)")
-                    continue
-                if not any(name == a or name.startswith(a + ".") for a in allowed):
-                    problems.append(f"{path.relative_to(ROOT)} imports {name}")
-    assert problems == []
+    for path in (ROOT / package).rglob("*.py"):
+        rel = path.relative_to(ROOT)
+        for name in set(imports(path)):
+            top = name.split(".")[0]
+            if top == "canflock":
+                mod = ours(name)
+                if mod is None:
+                    continue  # a name imported from a module, already checked as the module
+                dep = package_of(mod)
+                if dep != package and dep not in ALLOWED[package]:
+                    problems.append(f"{rel} imports {mod} ({dep} is not allowed here)")
+            elif top in STDLIB or top == "__future__":
+                if top in FORBIDDEN_STDLIB.get(package, set()):
+                    problems.append(f"{rel} imports {name} (I/O in a pure package)")
+            elif top not in ALLOWED[package]:
+                problems.append(f"{rel} imports {name}")
+    assert sorted(set(problems)) == []
+
+
+def test_no_package_imports_the_command_line() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in sources()
+        if path.relative_to(ROOT).parts[0] != "cli"
+        for name in imports(path)
+        if name == "canflock.cli" or name.startswith("canflock.cli.")
+    ]
+    assert offenders == []
+
+
+def graph() -> dict[str, set[str]]:
+    """Module -> the canflock modules it imports (a package's __init__ is not an edge)."""
+    edges: dict[str, set[str]] = {}
+    for mod, path in MODULES.items():
+        deps = {ours(n) for n in imports(path) if n.startswith("canflock.")}
+        packages = {m for m, p in MODULES.items() if p.name == "__init__.py"}
+        edges[mod] = {d for d in deps if d and d != mod and d not in packages}
+    return edges
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles() -> None:
+    assert cycles(graph()) == []
+
+
+def test_the_cycle_finder_finds_cycles() -> None:
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
