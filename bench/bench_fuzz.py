@@ -48,8 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_broker import start_broker  # a sibling script, not a package
 from bench_codec import fuzz_frames
 
-from canflock.protocol import gateway
-from canflock.protocol import telemetry
+from canflock.protocol import gateway, telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import Accepted, E2EReceiver, E2ESender
 from canflock.sim_bus import wire

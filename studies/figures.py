@@ -1,7 +1,9 @@
 """Figures of the reproduction (matplotlib, headless): the paper's Figs. 4-12 and a few more.
 
-Every figure function takes trajectories of the lockstep simulator and a path, draws with the
-paper's axes (time in s, angles and errors in rad) and writes a PNG. Errors use canflock's
+Every figure function takes trajectories of the lockstep simulator, draws with the paper's axes
+(time in s, angles and errors in rad) and returns the ``matplotlib.figure.Figure``; ``save``
+writes it as a PNG. No pyplot: the figures hold no global state and importing this module
+selects no backend (``Figure.savefig`` renders with the Agg canvas). Errors use canflock's
 sign, e = theta_0 - theta_i (the paper's equations); Fig. 6 of the paper plots the opposite.
 """
 
@@ -10,11 +12,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
@@ -35,12 +32,18 @@ def _dec(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
     return (t[::step], *(y[..., ::step] for y in ys))
 
 
-def _save(fig: Figure, path: Path, left: float = 0.13) -> Path:
+def _figure(width: float, height: float, left: float = 0.13) -> Figure:
+    """A figure of its own (no pyplot) with the margins of every figure here (inches)."""
+    fig = Figure(figsize=(width, height))
     # fixed margins: constrained layout costs about half of the drawing time here
     fig.subplots_adjust(left=left, right=0.98, bottom=0.11, top=0.87, hspace=0.45, wspace=0.08)
+    return fig
+
+
+def save(fig: Figure, path: Path) -> Path:
+    """Write ``fig`` as a PNG at DPI to ``path`` (its folder created); ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
@@ -58,9 +61,10 @@ def _subtitle(traj: Trajectory) -> str:
     return f"{s.name}: {s.controller.kind}, reading {s.variation.reading}, b form {s.b_form}"
 
 
-def position_tracking(traj: Trajectory, path: Path, followers: Sequence[int], title: str) -> Path:
+def position_tracking(traj: Trajectory, followers: Sequence[int], title: str) -> Figure:
     """theta_0 and theta_i over time (Figs. 4, 8, 9, 12)."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig = _figure(6.4, 3.8)
+    ax = fig.subplots()
     t, theta = _dec(traj.t, traj.theta)
     ax.plot(t, theta[0], "k--", lw=1.4, label=r"$\theta_0$ (leader)")
     for i in followers:
@@ -68,12 +72,13 @@ def position_tracking(traj: Trajectory, path: Path, followers: Sequence[int], ti
             t, theta[i], color=COLORS[(i - 1) % len(COLORS)], lw=1.1, label=rf"$\theta_{i}$ (M{i})"
         )
     _finish(ax, f"{title}\n{_subtitle(traj)}", r"$\theta$ (rad)", traj.t[-1])
-    return _save(fig, path)
+    return fig
 
 
-def tracking_with_error(traj: Trajectory, path: Path, title: str) -> Path:
+def tracking_with_error(traj: Trajectory, title: str) -> Figure:
     """M1's position and its tracking error in two panels (Figs. 8, 9)."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
+    fig = _figure(6.4, 5.2)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t, theta = _dec(traj.t, traj.theta)
     ax1.plot(t, theta[0], "k--", lw=1.4, label=r"$\theta_0$")
     ax1.plot(t, theta[1], color=COLORS[0], lw=1.1, label=r"$\theta_1$")
@@ -82,15 +87,16 @@ def tracking_with_error(traj: Trajectory, path: Path, title: str) -> Path:
     e = tracking_errors(theta)
     ax2.plot(t, e[0], color=COLORS[0], lw=1.1, label=r"$e_1 = \theta_0 - \theta_1$")
     _finish(ax2, "tracking error of M1", r"$e_1$ (rad)", traj.t[-1])
-    return _save(fig, path)
+    return fig
 
 
-def errors(traj: Trajectory, path: Path, title: str, kind: str = "tracking") -> Path:
+def errors(traj: Trajectory, title: str, kind: str = "tracking") -> Figure:
     """Tracking errors e_i (Figs. 5, 6, 10) or sync errors E_i (Figs. 7, 11) of every follower."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig = _figure(6.4, 3.8)
+    ax = fig.subplots()
     _error_lines(ax, traj, kind)
     _finish(ax, f"{title}\n{_subtitle(traj)}", _error_label(traj, kind), traj.t[-1])
-    return _save(fig, path)
+    return fig
 
 
 def _error_label(traj: Trajectory, kind: str) -> str:
@@ -115,21 +121,23 @@ def _error_lines(ax: Axes, traj: Trajectory, kind: str) -> None:
         ax.plot(t, row, color=COLORS[k % len(COLORS)], lw=1.0, label=name)
 
 
-def errors_pair(a: Trajectory, b: Trajectory, path: Path, title: str, kind: str) -> Path:
+def errors_pair(a: Trajectory, b: Trajectory, title: str, kind: str) -> Figure:
     """(a) and (b) panels side by side, as Figs. 10 and 11 of the paper."""
-    fig, axes = plt.subplots(1, 2, figsize=(11.0, 3.9), sharey=True)
+    fig = _figure(11.0, 3.9, left=0.07)
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, traj, tag in zip(axes, (a, b), ("(a)", "(b)"), strict=True):
         _error_lines(ax, traj, kind)
         _finish(ax, f"{tag} {traj.scenario.controller.kind}", _error_label(traj, kind), traj.t[-1])
     fig.suptitle(
         f"{title} - {a.scenario.name}, reading {a.scenario.variation.reading}", fontsize=10
     )
-    return _save(fig, path, left=0.07)
+    return fig
 
 
-def parameter_b(trajs: Sequence[Trajectory], path: Path) -> Path:
+def parameter_b(trajs: Sequence[Trajectory]) -> Figure:
     """b(t) of M1 under each reading, with the b <= 0 region marked."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig = _figure(6.4, 3.8)
+    ax = fig.subplots()
     for k, traj in enumerate(trajs):
         t, b = _dec(traj.t, traj.b)
         ax.plot(
@@ -142,12 +150,13 @@ def parameter_b(trajs: Sequence[Trajectory], path: Path) -> Path:
     ax.axhline(0.0, color="k", lw=0.8)
     ax.axhspan(ax.get_ylim()[0], 0.0, color="red", alpha=0.08, label="b <= 0: control flips")
     _finish(ax, "b(t) of M1 under each reading of Delta_b", r"$b_1(t)$", trajs[0].t[-1])
-    return _save(fig, path)
+    return fig
 
 
-def horizon_growth(horizons: np.ndarray, curves: dict[str, np.ndarray], path: Path) -> Path:
-    """J over the horizon H: a bounded J levels off, a persistent error makes it grow."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+def horizon_growth(horizons: np.ndarray, curves: Mapping[str, np.ndarray]) -> Figure:
+    """J over the horizon H (s): a bounded J levels off, a persistent error makes it grow."""
+    fig = _figure(6.4, 3.8)
+    ax = fig.subplots()
     for k, (name, J) in enumerate(curves.items()):
         ax.plot(horizons, J, color=COLORS[k % len(COLORS)], lw=1.4, label=name)
     ax.set_yscale("log")
@@ -156,12 +165,13 @@ def horizon_growth(horizons: np.ndarray, curves: dict[str, np.ndarray], path: Pa
     ax.set_ylabel("J")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
-def control_effort(trajs: Sequence[Trajectory], path: Path, window: tuple[float, float]) -> Path:
-    """u of M1 for several controllers, whole run and a zoomed window (chattering)."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6.4, 5.4))
+def control_effort(trajs: Sequence[Trajectory], window: tuple[float, float]) -> Figure:
+    """u of M1 for several controllers, whole run and a zoomed window (s) (chattering)."""
+    fig = _figure(6.4, 5.4)
+    ax1, ax2 = fig.subplots(2, 1)
     for k, traj in enumerate(trajs):
         label: str = traj.scenario.controller.kind
         sw = getattr(traj.scenario.controller, "switching", None)
@@ -183,12 +193,13 @@ def control_effort(trajs: Sequence[Trajectory], path: Path, window: tuple[float,
     ax2.set_xlabel("t (s)")
     ax2.set_ylabel("u")
     ax2.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
-def divergence(traj: Trajectory, path: Path) -> Path:
+def divergence(traj: Trajectory) -> Figure:
     """Tracking errors under a reading where b(t) crosses zero, with the b <= 0 spans shaded."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig = _figure(6.4, 3.8)
+    ax = fig.subplots()
     _error_lines(ax, traj, "tracking")
     neg = (traj.b <= 0).any(axis=0)
     edges = np.flatnonzero(np.diff(np.concatenate(([0], neg.astype(int), [0]))))
@@ -201,18 +212,18 @@ def divergence(traj: Trajectory, path: Path) -> Path:
         r"$e_i$ (rad, symlog)",
         traj.t[-1],
     )
-    return _save(fig, path)
+    return fig
 
 
 def bars(
     labels: Sequence[str],
     groups: Mapping[str, Sequence[float]],
-    path: Path,
     title: str,
     ylabel: str,
-) -> Path:
+) -> Figure:
     """Grouped bars on a log axis (J per controller and condition)."""
-    fig, ax = plt.subplots(figsize=(7.4, 3.9))
+    fig = _figure(7.4, 3.9)
+    ax = fig.subplots()
     width = 0.8 / max(1, len(groups))
     x = np.arange(len(labels))
     for k, (name, vals) in enumerate(groups.items()):
@@ -223,4 +234,4 @@ def bars(
     ax.set_ylabel(ylabel)
     ax.grid(True, axis="y", which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return fig

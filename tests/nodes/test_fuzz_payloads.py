@@ -22,14 +22,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from canflock.protocol import gateway
 from canflock.nodes import recorder as rec_mod
 from canflock.nodes.clock import SteppedClock
 from canflock.nodes.leader import LeaderNode
 from canflock.nodes.motor import MotorNode
 from canflock.nodes.node import Lockstep
 from canflock.nodes.supervisor import Supervisor
-from canflock.protocol import ids, telemetry
+from canflock.protocol import gateway, ids, telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import e2e_crc
 from canflock.protocol.ids import Command

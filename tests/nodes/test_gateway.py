@@ -22,9 +22,9 @@ from hypothesis import strategies as st
 
 from canflock.nodes import gateway as gwm
 from canflock.nodes.gateway import Gateway, parse_filter
+from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.protocol import gateway as wire
 from canflock.protocol.gateway import Frame, PayloadError, decode, encode
-from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.sim_bus.url import open_bus
 
 CLI = [sys.executable, "-m", "canflock.cli"]

@@ -15,10 +15,11 @@ from canflock.control.simulate import Trajectory, simulate
 from canflock.nodes.recorder import COUNTERS
 from canflock.recording import snapshot as snap
 from canflock.recording.layout import bus_time_ns, reading_names
+from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
+from canflock.studies.reproduce import report as rr
 from canflock.studies.reproduce import runs as rp
 from canflock.studies.reproduce.recording import record_trajectory, sample_indices
-from tests.nodes.rrdio import read_rrd
 
 RATE_HZ = 100.0
 
@@ -151,8 +152,8 @@ def test_a_failed_snapshot_is_said_in_the_report_and_the_rrd_is_kept(
     rec = rp.record_headline(short_headline(tmp_path))
     assert rec.rrd == tmp_path / "recording.rrd" and rec.png is None
     assert len(read_rrd(rec.rrd)["/angles/theta_1"]["bus_time"]) == 51
-    text = "\n".join(rp.recording_section(rec))
-    assert "## The same run in the rig's rerun view" in text
+    text = rr.recording_section(rec)
+    assert text.startswith("## The same run in the rig's rerun view\n")
     assert "no Vulkan adapter" in text and "demo.rrd" in text and "![" not in text
     assert not (tmp_path / "figures" / "recording.png").exists()
 
@@ -173,9 +174,8 @@ def test_a_snapshot_is_linked_from_the_report(
     monkeypatch.setattr(snap, "snapshot", fake)
     rec = rp.record_headline(short_headline(tmp_path))
     assert rec.png == tmp_path / "figures" / "recording.png" and rec.problem is None
-    assert "![Experiment 2, set A, b1, APF+SMC in the rig's rerun view](figures/recording.png)" in (
-        rp.recording_section(rec)
-    )
+    shown = "![Experiment 2, set A, b1, APF+SMC in the rig's rerun view](figures/recording.png)"
+    assert f"\n{shown}\n" in rr.recording_section(rec)
 
 
 @pytest.mark.slow
