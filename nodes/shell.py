@@ -166,23 +166,30 @@ def run_node(
     except SetupError as exc:
         _close(z)
         return fail(exc)
-    stop = Stop().install()
-    clock = realtime_clock(bus, r.network.spin_us * 1e-6) if realtime else realtime_clock(bus)
-    if realtime:
-        realtime_priority(r.network.rt_priority)
-    proc = Process(name, args, r, bus, clock, stop, z)
-    node = build(proc)
+    stop = Stop()
+    with stop.installed():
+        clock = realtime_clock(bus, r.network.spin_us * 1e-6) if realtime else realtime_clock(bus)
+        if realtime:
+            realtime_priority(r.network.rt_priority)
+        proc = Process(name, args, r, bus, clock, stop, z)
+        return _run(proc, build, loop)
+
+
+def _run(proc: Process, build: Callable[[Process], N], loop: Callable[[N, Process], Any]) -> int:
+    """Build, announce and run the node; close everything; write its outputs."""
+    from canflock.nodes.zsession import ZenohSetupError
+
+    presence = None
     try:
+        node = build(proc)
         presence = _announce(proc)
-    except ZenohSetupError as exc:
-        _shutdown(proc, None)
-        return fail(exc)
-    try:
         stats = loop(node, proc)
+    except ZenohSetupError as exc:
+        return fail(exc)
     finally:
         _shutdown(proc, presence)
     summary = stats.summary() if stats is not None else None
-    wrote = save_outputs(args.out, name, node.statistics(summary), node.arrays())
+    wrote = save_outputs(proc.args.out, proc.name, node.statistics(summary), node.arrays())
     print(node.report(stats), file=sys.stderr)
     return 0 if wrote else 1
 
