@@ -10,22 +10,25 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from canflock.recording.snapshot import SIZE, SnapshotError, snapshot
+from canflock.recording.snapshot import RENDERERS, SIZE, SnapshotError, take_snapshot
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "snapshot",
-        help="render an .rrd file to a PNG (headless rerun viewer)",
-        description="Load an .rrd file into a headless rerun viewer (listening on 127.0.0.1 "
-        "only) with its blueprint, and save a screenshot of the newest data as PNG.",
+        help="render an .rrd file to a PNG (headless rerun viewer, or matplotlib without "
+        "a Vulkan adapter)",
+        description="Save a PNG of an .rrd file laid out like the rig's rerun view: a "
+        "screenshot of the newest data by a headless rerun viewer (listening on 127.0.0.1 "
+        "only, with the recording's blueprint) where a Vulkan adapter exists, else the same "
+        "panels drawn with matplotlib from the recording's own data. Says which one made it.",
     )
     add_snapshot_args(p)
     p.set_defaults(func=run_snapshot)
 
 
 def add_snapshot_args(p: argparse.ArgumentParser) -> None:
-    """Positional rrd and png, --window-size, --timeout."""
+    """Positional rrd and png, --window-size, --timeout, --renderer."""
     p.add_argument("rrd", type=Path, help="the recording (.rrd)")
     p.add_argument("png", type=Path, help="the PNG to write")
     p.add_argument(
@@ -35,45 +38,38 @@ def add_snapshot_args(p: argparse.ArgumentParser) -> None:
         help="viewer window (and picture) size in pixels (default 1280x720)",
     )
     p.add_argument(
-        "--timeout", type=float, default=60.0, metavar="S", help="give up after S s (default 60)"
+        "--timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="the viewer gives up after S s (default 60)",
+    )
+    p.add_argument(
+        "--renderer",
+        choices=RENDERERS,
+        default="auto",
+        help="auto (default): the headless rerun viewer where a Vulkan adapter exists, else "
+        "(or if the viewer fails) matplotlib; viewer: only the viewer; plot: only matplotlib",
     )
 
 
 def run_snapshot(args: argparse.Namespace) -> int:
-    """Exit 0 with the PNG written, 1 if the viewer failed or timed out, 2 on bad input."""
+    """Exit 0 with the PNG written, 1 if rendering failed or timed out, 2 on bad input."""
     rrd, png = args.rrd, args.png
-    problem = None
-    if rrd.is_dir():
-        problem = f"{rrd}: is a folder, not a recording (.rrd)"
-    elif not rrd.is_file():
-        problem = f"no such recording: {rrd}"
-    elif not SIZE.match(args.window_size):
-        problem = f"--window-size {args.window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720"
-    elif not args.timeout > 0:
-        problem = f"--timeout: must be positive (got {args.timeout})"
-    elif png.is_dir():
-        problem = f"cannot write {png}: it is a folder"
-    elif not png.parent.is_dir():
-        problem = f"cannot write {png}: no folder {png.parent}"
-    try:
+    problem = _problem(args)
+    if problem is None and args.renderer == "viewer":
         from canflock.recording.viewer import rerun_binary
-    except ImportError as exc:
-        print(
-            f"canflock: the rerun SDK is missing ({exc}): pip install rerun-sdk==0.41.0",
-            file=sys.stderr,
-        )
-        return 2
-    exe = rerun_binary()
-    if problem is None and exe is None:
-        problem = (
-            "the rerun viewer binary is missing (not next to this Python, not on PATH): "
-            "pip install rerun-sdk==0.41.0"
-        )
-    if problem is not None or exe is None:
+
+        if rerun_binary() is None:
+            problem = (
+                "the rerun viewer binary is missing (not next to this Python, not on PATH): "
+                "pip install rerun-sdk==0.41.0"
+            )
+    if problem is not None:
         print(f"canflock: {problem}", file=sys.stderr)
         return 2
     try:
-        snapshot(rrd, png, args.window_size, args.timeout)
+        shot = take_snapshot(rrd, png, args.window_size, args.timeout, args.renderer)
     except SnapshotError as exc:
         print(f"canflock snapshot: {exc}", file=sys.stderr)
         return 1
@@ -83,8 +79,34 @@ def run_snapshot(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    print(f"canflock snapshot: {png}", file=sys.stderr)
+    print(f"canflock snapshot: {png} ({shot.describe()})", file=sys.stderr)
     return 0
+
+
+def _problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with the arguments (one phrase), None if nothing."""
+    rrd, png = args.rrd, args.png
+    if rrd.is_dir():
+        return f"{rrd}: is a folder, not a recording (.rrd)"
+    if not rrd.is_file():
+        return f"no such recording: {rrd}"
+    if not SIZE.match(args.window_size):
+        return f"--window-size {args.window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720"
+    if not args.timeout > 0:
+        return f"--timeout: must be positive (got {args.timeout})"
+    if png.is_dir():
+        return f"cannot write {png}: it is a folder"
+    if not png.parent.is_dir():
+        return f"cannot write {png}: no folder {png.parent}"
+    try:
+        from canflock.recording.read import RecordingError, check_header
+    except ImportError as exc:
+        return f"the rerun SDK or pyarrow is missing ({exc}): pip install rerun-sdk==0.41.0"
+    try:
+        check_header(rrd)
+    except RecordingError as exc:
+        return str(exc)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

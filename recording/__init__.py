@@ -2,6 +2,6 @@
 
 Their layout (``layout``: the timeline, the panels, the blueprint), the rerun viewer
 (``viewer``: find, spawn or check one), reading a recording back (``read``) and its picture
-(``snapshot``: the headless rerun viewer where a graphics adapter exists, else a matplotlib
-rendering of the recording's own data, ``plot``).
+(``snapshot``: the headless rerun viewer where a Vulkan adapter exists, ``vulkan``, else a
+matplotlib rendering of the recording's own data, ``plot``).
 """

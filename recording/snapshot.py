@@ -1,19 +1,28 @@
-"""``canflock snapshot``: a PNG of an .rrd file, rendered by a headless rerun viewer.
+"""``canflock snapshot``: a PNG of an .rrd file, by rerun's headless viewer or by matplotlib.
 
-The viewer binary of rerun-sdk (``canflock.recording.viewer.rerun_binary``) runs headless,
-listening on 127.0.0.1 only, and reads the recording from its standard input; once it has
-ingested everything (its newest time stops moving) the PNG is requested over its control API
-(``rerun.experimental.ViewerClient``). Why not ``rerun FILE --screenshot-to``: rerun 0.41 opens
-files through its "Viewer catalog", which fetches chunks on demand, and the screenshot is taken
-ten frames after start, so plots came out empty about one time in three here. On a machine
-without a GPU the viewer renders on the CPU (Mesa's Vulkan: mesa-vulkan-drivers on Debian),
-about a second per picture. The PNG is written next to its final name and renamed, so a failed
-or timed-out run leaves no partial file.
+Two renderers (``renderer``: "auto", "viewer" or "plot"):
+
+- the rerun viewer (``VIEWER``): its binary (``canflock.recording.viewer.rerun_binary``) runs
+  headless, listening on 127.0.0.1 only, and reads the recording from its standard input;
+  once it has ingested everything (its newest time stops moving) the PNG is requested over
+  its control API (``rerun.experimental.ViewerClient``). Why not ``rerun FILE
+  --screenshot-to``: rerun 0.41 opens files through its "Viewer catalog", which fetches
+  chunks on demand, and the screenshot is taken ten frames after start, so plots came out
+  empty about one time in three here. It needs a Vulkan adapter: on a machine without a GPU,
+  Mesa's CPU one (mesa-vulkan-drivers on Debian), about a second per picture.
+- matplotlib (``PLOT``, ``canflock.recording.plot``): the same panels drawn from the
+  recording's own data (``canflock.recording.read``), on any machine.
+
+"auto" takes the viewer where a Vulkan adapter exists (``canflock.recording.vulkan``) and
+matplotlib where none does, or where the viewer fails all the same (no binary, no render
+context, a timeout); ``Snapshot`` says which one made the picture and why. The PNG is written
+next to its final name and renamed, so a failed or timed-out run leaves no partial file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import re
 import shutil
@@ -23,9 +32,11 @@ import subprocess
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from canflock.recording import vulkan
 from canflock.recording.viewer import free_port, rerun_binary
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -34,10 +45,33 @@ NO_GPU_HINT = (
     " (no graphics adapter: on Debian, apt-get install mesa-vulkan-drivers gives a CPU one)"
 )
 POLL_S = 0.2
+VIEWER = "rerun viewer"  # the renderers, as snapshot() names the one it used
+PLOT = "matplotlib"
+RENDERERS = ("auto", "viewer", "plot")  # what snapshot(renderer=...) takes
+MAX_PLOT_PIXELS = 50_000_000  # a larger picture would take gigabytes of memory to draw
 
 
 class SnapshotError(Exception):
-    """The viewer failed or took too long: one sentence, exit code 1."""
+    """No picture: the recording is unreadable, the renderer asked for failed or took too
+    long, or both renderers failed. One sentence, exit code 1."""
+
+
+class NoRenderContextError(SnapshotError):
+    """The viewer started but found no graphics adapter to render with."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The picture written: by which renderer (``VIEWER`` or ``PLOT``) and why that one."""
+
+    renderer: str
+    reason: str = ""
+
+    def describe(self) -> str:
+        """``rerun headless viewer`` or ``rendered by matplotlib: <why>``."""
+        if self.renderer == VIEWER:
+            return "rerun headless viewer"
+        return f"rendered by {self.renderer}" + (f": {self.reason}" if self.reason else "")
 
 
 def _listening(port: int) -> bool:
@@ -95,8 +129,9 @@ def render(exe: str, rrd: Path, window_size: str, timeout_s: float) -> bytes:
         except SnapshotError as exc:
             err.seek(0)
             why = _last_error(err.read().decode(errors="replace"))
-            hint = NO_GPU_HINT if "render context" in why or "adapter" in why.lower() else ""
-            raise SnapshotError(f"{exc}: {why}{hint}") from None
+            if "render context" in why or "adapter" in why.lower():
+                raise NoRenderContextError(f"{exc}: {why}{NO_GPU_HINT}") from None
+            raise SnapshotError(f"{exc}: {why}") from None
         finally:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGTERM)
@@ -138,26 +173,118 @@ def _screenshot(
     last: list[tuple[str, int | None]] | None = None
     while True:
         check("while loading the recording")
-        state = client.get_state()
+        try:
+            state = client.get_state()
+        except (ConnectionError, OSError, RuntimeError):  # it may be dying: check() says
+            time.sleep(POLL_S)
+            continue
         ends = [(t.name, t.end) for r in state.recordings for t in r.timelines]
         if fed.is_set() and state.active_recording is not None and ends == last:
             break
         last = ends
         time.sleep(POLL_S)
-    png: bytes = client.take_screenshot()
+    try:
+        png: bytes = client.take_screenshot()
+    except (ConnectionError, OSError, RuntimeError) as exc:
+        time.sleep(POLL_S)
+        check("while taking the screenshot")
+        raise SnapshotError(f"the headless viewer took no screenshot ({exc})") from None
     if png[:8] != PNG_MAGIC:
         raise SnapshotError("the headless viewer answered something that is not a PNG")
     return png
 
 
-def snapshot(rrd: Path, png: Path, window_size: str = "1280x720", timeout_s: float = 60.0) -> None:
-    """Write the PNG of ``rrd`` (atomically); SnapshotError if the viewer failed or is missing."""
+def snapshot(
+    rrd: Path,
+    png: Path,
+    window_size: str = "1280x720",
+    timeout_s: float = 60.0,
+    renderer: str = "auto",
+) -> str:
+    """Write the PNG of ``rrd`` (atomically); the renderer that made it (``VIEWER`` or
+    ``PLOT``). SnapshotError if no renderer could (see ``take_snapshot``)."""
+    return take_snapshot(rrd, png, window_size, timeout_s, renderer).renderer
+
+
+def take_snapshot(
+    rrd: Path,
+    png: Path,
+    window_size: str = "1280x720",
+    timeout_s: float = 60.0,
+    renderer: str = "auto",
+) -> Snapshot:
+    """Write the PNG of ``rrd`` (atomically), window_size "WxH" pixels; which renderer made
+    it and why. renderer: "viewer" (rerun's headless viewer, which gives up after timeout_s),
+    "plot" (matplotlib) or "auto" (the viewer where a Vulkan adapter exists, else or if it
+    fails matplotlib). SnapshotError: unreadable recording, or no renderer made a picture."""
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer {renderer!r}: one of {', '.join(RENDERERS)}")
+    size = SIZE.match(window_size)
+    if size is None:
+        raise SnapshotError(f"window size {window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720")
+    from canflock.recording.read import RecordingError, check_header
+
+    try:
+        check_header(rrd)
+    except RecordingError as exc:
+        raise SnapshotError(str(exc)) from None
+    if renderer == "plot":
+        _write(png, plot_png(rrd, window_size))
+        return Snapshot(PLOT)
     exe = rerun_binary()
-    if exe is None:
-        raise SnapshotError("the rerun viewer binary is missing: pip install rerun-sdk==0.41.0")
+    if renderer == "viewer":
+        if exe is None:
+            raise SnapshotError(MISSING_VIEWER)
+        _write(png, render(exe, rrd, window_size, timeout_s))
+        return Snapshot(VIEWER)
+    why = vulkan.missing()
+    failed = False
+    if why is None and exe is None:
+        why = "no rerun viewer binary"
+    elif why is None:
+        assert exe is not None
+        try:
+            _write(png, render(exe, rrd, window_size, timeout_s))
+            return Snapshot(VIEWER)
+        except NoRenderContextError:
+            why = "no Vulkan adapter, the rerun viewer found no render context"
+        except SnapshotError as exc:
+            why, failed = f"the rerun viewer failed: {exc}", True
+    try:
+        _write(png, plot_png(rrd, window_size))
+    except SnapshotError as exc:
+        raise SnapshotError(f"{why}; and matplotlib: {exc}" if failed else str(exc)) from None
+    return Snapshot(PLOT, why)
+
+
+MISSING_VIEWER = "the rerun viewer binary is missing: pip install rerun-sdk==0.41.0"
+
+
+def plot_png(rrd: Path, window_size: str) -> bytes:
+    """The PNG of ``rrd`` drawn by matplotlib from its data (``canflock.recording.plot``)."""
+    from canflock.recording import plot
+    from canflock.recording.read import RecordingError, read
+
+    size = SIZE.match(window_size)
+    if size is None:
+        raise SnapshotError(f"window size {window_size!r}: expected WIDTHxHEIGHT")
+    w, h = int(size.group(1)), int(size.group(2))
+    if w * h > MAX_PLOT_PIXELS:
+        raise SnapshotError(f"{window_size} is too large a picture for matplotlib here")
+    try:
+        rec = read(rrd)
+    except RecordingError as exc:
+        raise SnapshotError(str(exc)) from None
+    out = io.BytesIO()
+    plot.save(plot.draw(rec, w, h), out)
+    return out.getvalue()
+
+
+def _write(png: Path, data: bytes) -> None:
+    """Write next to the final name, then rename (no partial file under that name)."""
     partial = png.with_name(f".{png.name}.partial")
     try:
-        partial.write_bytes(render(exe, rrd, window_size, timeout_s))
+        partial.write_bytes(data)
         partial.replace(png)
     finally:
         partial.unlink(missing_ok=True)

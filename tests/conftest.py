@@ -2,7 +2,9 @@
 
 Tests marked ``vcan`` need a real SocketCAN interface vcan0 (a kernel with CAN): where there
 is none they are deselected, not skipped, and the summary says how to run them (in the VM:
-``./dev test-vcan``).
+``./dev test-vcan``). Tests marked ``viewer`` need a live rerun viewer, which needs a Vulkan
+adapter (``canflock.recording.vulkan``, the same look the snapshot takes): where there is
+none they are deselected too, and the summary says how to get one (mesa-vulkan-drivers).
 """
 
 from __future__ import annotations
@@ -10,28 +12,36 @@ from __future__ import annotations
 import pytest
 from hypothesis import settings
 
+from canflock.recording import vulkan
 from canflock.sim_bus.vcan import interface_is_up, socketcan_available
 
 settings.register_profile("canflock", deadline=None, print_blob=True)
 settings.load_profile("canflock")
 
-_DESELECTED: list[int] = []
+_DESELECTED: dict[str, int] = {}
+_WHY = {
+    "vcan": "real-vcan tests deselected: no SocketCAN vcan0 here; they run in the VM with "
+    "`./dev test-vcan`",
+    "viewer": f"rerun viewer tests deselected: no Vulkan adapter here ({vulkan.HINT})",
+}
+
+
+def _deselect(config: pytest.Config, items: list[pytest.Item], marker: str) -> None:
+    """Drop the items marked ``marker`` (counted for the summary)."""
+    dropped = [i for i in items if i.get_closest_marker(marker) is not None]
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = [i for i in items if i.get_closest_marker(marker) is None]
+        _DESELECTED[marker] = len(dropped)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if socketcan_available() and interface_is_up("vcan0"):
-        return
-    keep = [i for i in items if i.get_closest_marker("vcan") is None]
-    dropped = [i for i in items if i.get_closest_marker("vcan") is not None]
-    if dropped:
-        config.hook.pytest_deselected(items=dropped)
-        items[:] = keep
-        _DESELECTED.append(len(dropped))
+    if not (socketcan_available() and interface_is_up("vcan0")):
+        _deselect(config, items, "vcan")
+    if not vulkan.available():
+        _deselect(config, items, "viewer")
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
-    if _DESELECTED:
-        terminalreporter.write_line(
-            f"{_DESELECTED[0]} real-vcan tests deselected: no SocketCAN vcan0 here; "
-            "they run in the VM with `./dev test-vcan`"
-        )
+    for marker, count in _DESELECTED.items():
+        terminalreporter.write_line(f"{count} {_WHY[marker]}")

@@ -19,8 +19,8 @@ from canflock.nodes.bridge import BridgeNode, SyncState
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.protocol import telemetry
 from canflock.protocol.telemetry import Kind
+from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
-from tests.nodes.rrdio import read_rrd
 from tests.nodes.test_nodes_lockstep import Rig4
 from tests.nodes.test_recorder import RecorderProcess
 

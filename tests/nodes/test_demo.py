@@ -23,8 +23,8 @@ import pytest
 from canflock.control.topology import star
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
+from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
-from tests.nodes.rrdio import read_rrd
 
 CLI = [sys.executable, "-m", "canflock.cli"]
 

@@ -35,8 +35,8 @@ import pytest
 from canflock.host.netns import Netns, NetnsError, check_permitted, list_namespaces, star
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
+from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
-from tests.nodes.rrdio import read_rrd
 
 pytestmark = pytest.mark.slow
 

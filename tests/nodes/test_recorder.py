@@ -3,8 +3,9 @@
 The fake bridge publishes a 4-follower rig with known values (theta_i = 0.001 k + 0.1 i at
 bus time T0 + k / 100 s, seq k); the recorder runs as its own process
 (``python -m canflock.cli.record``) and is stopped by SIGINT or SIGTERM mid-run. The
-.rrd is then read back with ``rerun.chunk.RrdReader`` (its LazyStore needs the footer, so a
-truncated file fails) and checked by ``rerun rrd verify``. Assertions are on data, never timing.
+.rrd is then read back with ``canflock.recording.read.read_rrd`` (which refuses a file without
+its footer unless told otherwise) and checked by ``rerun rrd verify``. Assertions are on data,
+never timing.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from canflock.protocol import telemetry
 from canflock.protocol.telemetry import Kind
 from canflock.recording import layout
 from canflock.recording import viewer as rr_viewer
-from tests.nodes.rrdio import read_rrd
+from canflock.recording.read import read_rrd
 
 RERUN = Path(sys.executable).with_name("rerun")
 T0 = 1_800_000_000.0  # bus time of tick 0 (epoch s)
@@ -357,6 +358,7 @@ def test_followers_and_reading_come_from_the_bridge_config(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
+@pytest.mark.viewer
 def test_view_streams_to_a_running_viewer(bridge: FakeBridge, tmp_path: Path) -> None:
     from rerun.experimental import ViewerClient
 
@@ -415,14 +417,19 @@ def write_rrd(path: Path, ticks: int = 200) -> None:
 
 @pytest.mark.slow
 def test_snapshot_writes_a_png(tmp_path: Path) -> None:
+    """With a Vulkan adapter the headless viewer makes it, without one matplotlib: either way
+    a PNG of the asked size, and the command says which renderer made it."""
     rrd, png = tmp_path / "in.rrd", tmp_path / "out.png"
     write_rrd(rrd)
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.recording.snapshot", str(rrd), str(png),
+        [sys.executable, "-m", "canflock.cli.snapshot", str(rrd), str(png),
          "--window-size", "800x600"],
         capture_output=True, text=True, check=False, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
+    assert f"{png} (" in done.stderr and (
+        "rerun headless viewer" in done.stderr or "matplotlib" in done.stderr
+    )
     head = png.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n"
     assert struct.unpack(">II", head[16:24]) == (800, 600)

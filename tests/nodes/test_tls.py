@@ -29,8 +29,8 @@ import trustme
 import zenoh
 
 from canflock.nodes.zsession import ZenohSetupError, free_port, loopback, open_session
+from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
-from tests.nodes.rrdio import read_rrd
 from tests.nodes.test_listening import TCP_LISTEN, _address, _socket_inodes, _tree
 
 CLI = [sys.executable, "-m", "canflock.cli"]

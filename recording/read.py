@@ -1,0 +1,392 @@
+"""A recording (.rrd) read back into numpy: per entity, its ``bus_time`` index and its values.
+
+``read(path)`` gives a ``Recording``: for every entity path its rows on ``layout.TIMELINE``
+(int64 nanoseconds, sorted) with the ``Scalars`` as a (k, m) float64 array and the
+``DepthImage`` frames (the matrix D) as a (k, h, w) float64 array, and its static data: the
+``SeriesLines`` names, the ``TextDocument`` (the recorder's stats), the depth range. It reads
+with rerun's own reader (``rerun.chunk.RrdReader(path).stream()``, chunk by chunk; the
+dataframe API of rerun 0.41 needs datafusion, which rerun-sdk does not install).
+
+A recording cut short (its recorder killed with SIGKILL, the disk full, a copy interrupted)
+has no footer. What rerun 0.41 does with one, as seen here:
+
+- ``RrdReader(path)`` warns ("RRD file has no footer/manifest") and scans the whole file;
+  ``.store()`` refuses it ("Legacy RRD without footer"), ``.stream()`` reads every chunk. A
+  recorder killed by SIGKILL left whole messages (its writer thread writes one at a time), so
+  such a file reads in full: ``Recording.complete`` is False.
+- A file cut inside a message is refused as a whole by ``RrdReader(path)`` ("Message payload
+  (start S, length L) exceeds file size"). ``read`` then walks the file's frames itself (a
+  12-byte file header, then messages of a 16-byte header: kind u64, length u64, little
+  endian) and reads a copy of the whole messages before the cut; ``Recording.dropped_bytes``
+  says how much was left out.
+
+Anything else (no such file, not an .rrd, no recording in it) is a ``RecordingError``.
+``read_rrd`` is the raw form the tests compare values with: entity -> column -> Python values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import struct
+import tempfile
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from canflock.recording.layout import TIMELINE
+
+RRD_MAGIC = b"RRF2"
+FILE_HEADER_SIZE = 12  # magic, format version, encoding options
+MESSAGE_HEADER = struct.Struct("<QQ")  # kind, payload length (bytes)
+END_KIND = 0  # the message that holds the footer (manifest): the last of a complete file
+ROW_ID = "rerun.controls.RowId"
+PROPERTIES = "/__properties"
+SCALARS = "Scalars:scalars"
+DEPTH_BUFFER = "DepthImage:buffer"
+DEPTH_FORMAT = "DepthImage:format"
+DEPTH_RANGE = "DepthImage:depth_range"
+NAMES = "SeriesLines:names"
+TEXT = "TextDocument:text"
+NAME = "RecordingInfo:name"
+#: rerun's ChannelDatatype (rerun.datatypes) -> numpy dtype of an image buffer
+CHANNEL_DTYPES = {
+    6: "u1",
+    7: "i1",
+    8: "<u2",
+    9: "<i2",
+    10: "<u4",
+    11: "<i4",
+    12: "<u8",
+    13: "<i8",
+    33: "<f2",
+    34: "<f4",
+    35: "<f8",
+}
+
+
+class RecordingError(Exception):
+    """A recording that cannot be read (missing, not an .rrd, nothing in it): one sentence."""
+
+
+@dataclass(frozen=True)
+class Entity:
+    """One entity path: ``bus_time_ns`` (k,) int64, sorted; per row its ``scalars`` (k, m)
+    and ``frames`` (k, h, w), float64, NaN where a row has none (None: the entity has no such
+    component); static ``names`` (SeriesLines), ``text`` (TextDocument), ``depth_range``."""
+
+    path: str
+    bus_time_ns: np.ndarray
+    scalars: np.ndarray | None = None
+    frames: np.ndarray | None = None
+    names: tuple[str, ...] = ()
+    text: str | None = None
+    depth_range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What ``read`` found in one .rrd file.
+
+    complete: the file has its footer (False: cut short, e.g. by SIGKILL); dropped_bytes: the
+    bytes of a message cut in the middle that were not read (0 if the file ends on a whole
+    message)."""
+
+    path: Path
+    application_id: str
+    recording_id: str
+    name: str | None
+    entities: dict[str, Entity]
+    complete: bool = True
+    dropped_bytes: int = 0
+
+    def under(self, origin: str) -> list[Entity]:
+        """The entities at or below ``origin`` (an entity path such as ``/angles``), by path."""
+        base = origin.rstrip("/")
+        return [
+            e for p, e in sorted(self.entities.items()) if p == base or p.startswith(base + "/")
+        ]
+
+    @property
+    def first_ns(self) -> int | None:
+        """The bus time of the first row of any entity (ns), None if there is none."""
+        firsts = [int(e.bus_time_ns[0]) for e in self.entities.values() if e.bus_time_ns.size]
+        return min(firsts) if firsts else None
+
+
+def read(path: Path) -> Recording:
+    """The recording in ``path`` as numpy arrays (see the module docstring)."""
+    with _open_reader(Path(path)) as (reader, entry, complete, dropped):
+        static: dict[str, dict[str, Any]] = {}
+        rows: dict[str, list[_Rows]] = {}
+        for entity, is_static, rb in _chunks(reader, entry, path):
+            if is_static:
+                static.setdefault(entity, {}).update(_statics(rb))
+            elif TIMELINE in rb.schema.names:
+                rows.setdefault(entity, []).append(_temporal(rb))
+    entities = {
+        p: _entity(p, rows.get(p, []), static.get(p, {}))
+        for p in sorted(set(rows) | set(static))
+        if p != PROPERTIES
+    }
+    name = static.get(PROPERTIES, {}).get(NAME)
+    return Recording(
+        Path(path),
+        entry.application_id,
+        entry.recording_id,
+        str(name[0]) if name else None,
+        entities,
+        complete,
+        dropped,
+    )
+
+
+def read_rrd(path: Path, *, complete: bool = True) -> dict[str, dict[str, list[Any]]]:
+    """Entity -> column -> values, as rerun's arrow columns hold them (``to_pylist``); temporal
+    rows sorted by bus_time (int ns), statics under ``"static:<column>"``. ``complete``:
+    RecordingError unless the file has its footer (a recorder that finished properly)."""
+    data: dict[str, dict[str, list[Any]]] = {}
+    with _open_reader(Path(path)) as (reader, entry, has_footer, _):
+        if complete and not has_footer:
+            raise RecordingError(f"{path}: the recording has no footer (cut short?)")
+        for entity, is_static, rb in _chunks(reader, entry, path):
+            d = data.setdefault(entity, {})
+            for name in rb.schema.names:
+                if name == ROW_ID:
+                    continue
+                col = rb.column(name)
+                values = col.cast(pa.int64()).to_pylist() if name == TIMELINE else col.to_pylist()
+                d.setdefault(f"static:{name}" if is_static else name, []).extend(values)
+    for d in data.values():
+        if TIMELINE in d:
+            order = np.argsort(d[TIMELINE], kind="stable")
+            for name in [c for c in d if not c.startswith("static:")]:
+                d[name] = [d[name][i] for i in order]
+    return data
+
+
+# -- opening the file ---------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _open_reader(path: Path) -> Iterator[tuple[Any, Any, bool, int]]:
+    """(RrdReader, its first recording, has its footer, bytes dropped) of ``path``, through a
+    copy of its whole messages if it was cut inside one (the copy lives as long as the
+    context)."""
+    size = check_header(path)
+    with tempfile.TemporaryDirectory(prefix="canflock-rrd-") as tmp:
+        dropped = 0
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                reader, entry = _open(path)
+            except (RuntimeError, ValueError) as exc:
+                end = last_whole_message(path)
+                if end is None or end == size:
+                    raise RecordingError(f"{path}: unreadable recording: {exc}") from None
+                cut = Path(tmp) / path.name
+                _copy_prefix(path, cut, end)
+                dropped = size - end
+                try:
+                    reader, entry = _open(cut)
+                except (RuntimeError, ValueError) as again:
+                    raise RecordingError(f"{path}: unreadable recording: {again}") from None
+        if entry is None:
+            raise RecordingError(f"{path}: no recording in it (only a blueprint, or cut early)")
+        complete = not dropped and not any("no footer" in str(w.message) for w in caught)
+        if not complete and not dropped:  # rerun read past a torn message header itself
+            dropped = size - (last_whole_message(path) or size)
+        yield reader, entry, complete, dropped
+
+
+def _open(path: Path) -> tuple[Any, Any]:
+    """An RrdReader of ``path`` and its first recording (None if none): listing the stores
+    scans a file without footer, so a torn message shows here."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    recordings = reader.recordings()
+    return reader, recordings[0] if recordings else None
+
+
+def check_header(path: Path) -> int:
+    """The size of ``path``; RecordingError if it is no file or does not start as an .rrd."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(FILE_HEADER_SIZE)
+            size = f.seek(0, 2)
+    except IsADirectoryError:
+        raise RecordingError(f"{path}: is a folder, not a recording (.rrd)") from None
+    except FileNotFoundError:
+        raise RecordingError(f"no such recording: {path}") from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if not head:
+        raise RecordingError(f"{path}: the file is empty, not a recording (.rrd)")
+    if head[:4] != RRD_MAGIC and not (len(head) < 4 and RRD_MAGIC.startswith(head)):
+        raise RecordingError(f"{path}: not a rerun recording (.rrd): no RRF2 header")
+    if len(head) < FILE_HEADER_SIZE:
+        raise RecordingError(f"{path}: the recording was cut inside its file header")
+    return size
+
+
+def last_whole_message(path: Path) -> int | None:
+    """The offset just after the last whole message of ``path`` before a cut or its footer
+    (None: not even the file header is whole). A file of several streams back to back is
+    walked only through its first (enough to cut off a torn end of a single recording)."""
+    with path.open("rb") as f:
+        size = f.seek(0, 2)
+        if size < FILE_HEADER_SIZE:
+            return None
+        end = offset = FILE_HEADER_SIZE
+        while offset + MESSAGE_HEADER.size <= size:
+            f.seek(offset)
+            kind, length = MESSAGE_HEADER.unpack(f.read(MESSAGE_HEADER.size))
+            after = offset + MESSAGE_HEADER.size + length
+            if kind == END_KIND or after > size:
+                break
+            end = offset = after
+        return end
+
+
+def _copy_prefix(src: Path, dst: Path, n: int) -> None:
+    with src.open("rb") as fin, dst.open("wb") as fout:
+        left = n
+        while left > 0:
+            block = fin.read(min(left, 1 << 20))
+            if not block:
+                break
+            fout.write(block)
+            left -= len(block)
+
+
+def _chunks(reader: Any, entry: Any, path: Path) -> Iterator[tuple[str, bool, pa.RecordBatch]]:
+    """(entity path, is static, record batch) of every chunk of the recording ``entry``."""
+    try:
+        for chunk in reader.stream(store=entry):
+            yield chunk.entity_path, chunk.is_static, chunk.to_record_batch()
+    except (RuntimeError, ValueError) as exc:
+        raise RecordingError(f"{path}: unreadable recording: {exc}") from None
+
+
+# -- columns to numpy ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The temporal rows of one chunk: times, scalars (k, m) and raw image buffers."""
+
+    t_ns: np.ndarray
+    scalars: np.ndarray | None = None
+    buffers: list[bytes | None] | None = None
+
+
+def _temporal(rb: pa.RecordBatch) -> _Rows:
+    t = rb.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+    names = rb.schema.names
+    scalars = _list_rows(rb.column(SCALARS)) if SCALARS in names else None
+    buffers = _buffer_rows(rb.column(DEPTH_BUFFER)) if DEPTH_BUFFER in names else None
+    return _Rows(np.asarray(t, dtype=np.int64), scalars, buffers)
+
+
+def _lengths(col: pa.Array) -> np.ndarray:
+    return np.asarray(pc.fill_null(col.value_lengths(), 0).to_numpy(), dtype=np.int64)
+
+
+def _list_rows(col: pa.Array) -> np.ndarray:
+    """A list<double> column as (k, m) float64, NaN-padded (m: its longest row)."""
+    lengths = _lengths(col)
+    k, m = len(col), int(lengths.max()) if len(col) else 0
+    values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float64)
+    if np.all(lengths == m):
+        return values.reshape(k, m)
+    out = np.full((k, m), np.nan)
+    starts = np.cumsum(lengths) - lengths
+    rows = np.repeat(np.arange(k), lengths)
+    out[rows, np.arange(values.size) - np.repeat(starts, lengths)] = values
+    return out
+
+
+def _buffer_rows(col: pa.Array) -> list[bytes | None]:
+    """A list<list<uint8>> column (one image buffer per row) as bytes per row (None: none)."""
+    per_row = _lengths(col)
+    inner = col.flatten()
+    sizes = _lengths(inner)
+    data = np.asarray(inner.flatten().to_numpy(zero_copy_only=False), dtype=np.uint8)
+    ends = np.cumsum(sizes)
+    out: list[bytes | None] = []
+    image = 0
+    for n in per_row:
+        if n == 0:
+            out.append(None)
+            continue
+        out.append(data[ends[image] - sizes[image] : ends[image]].tobytes())
+        image += int(n)
+    return out
+
+
+def _statics(rb: pa.RecordBatch) -> dict[str, Any]:
+    """The newest value of every component of a static chunk."""
+    out: dict[str, Any] = {}
+    for name in rb.schema.names:
+        if name != ROW_ID and rb.num_rows:
+            value = rb.column(name)[rb.num_rows - 1].as_py()
+            if value is not None:
+                out[name] = value
+    return out
+
+
+def _entity(path: str, chunks: list[_Rows], static: dict[str, Any]) -> Entity:
+    t = np.concatenate([c.t_ns for c in chunks]) if chunks else np.zeros(0, dtype=np.int64)
+    order = np.argsort(t, kind="stable")
+    scalars = frames = None
+    if any(c.scalars is not None for c in chunks):
+        m = max(c.scalars.shape[1] for c in chunks if c.scalars is not None)
+        parts = [_pad(c.scalars, len(c.t_ns), m) for c in chunks]
+        scalars = np.concatenate(parts)[order]
+    if any(c.buffers is not None for c in chunks):
+        buffers = [b for c in chunks for b in (c.buffers or [None] * len(c.t_ns))]
+        frames = _frames([buffers[i] for i in order], static.get(DEPTH_FORMAT))
+    names = static.get(NAMES) or []
+    text = static.get(TEXT)
+    depth = static.get(DEPTH_RANGE)
+    return Entity(
+        path,
+        t[order],
+        scalars,
+        frames,
+        tuple(str(n) for n in names),
+        str(text[0]) if text else None,
+        (float(depth[0][0]), float(depth[0][1])) if depth else None,
+    )
+
+
+def _pad(values: np.ndarray | None, k: int, m: int) -> np.ndarray:
+    out = np.full((k, m), np.nan)
+    if values is not None:
+        out[:, : values.shape[1]] = values
+    return out
+
+
+def _frames(buffers: list[bytes | None], fmt: Any) -> np.ndarray:
+    """Image buffers as (k, h, w) float64 by the static ImageFormat (width, height,
+    channel_datatype); without one, square float64 frames (the recorder's matrix D)."""
+    if fmt:
+        f = fmt[0]
+        h, w = int(f["height"]), int(f["width"])
+        dtype = np.dtype(CHANNEL_DTYPES.get(int(f.get("channel_datatype") or 35), "<f8"))
+    else:
+        size = max((len(b) for b in buffers if b is not None), default=8)
+        h = w = math.isqrt(size // 8)
+        dtype = np.dtype("<f8")
+    out = np.full((len(buffers), h, w), np.nan)
+    for i, b in enumerate(buffers):
+        if b is not None and len(b) == h * w * dtype.itemsize:
+            out[i] = np.frombuffer(b, dtype=dtype).reshape(h, w)
+    return out
