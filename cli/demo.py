@@ -196,6 +196,9 @@ def _print_summary(console: object, result: object) -> None:
             f"bus: {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
             f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
         )
-    extra = "".join(f", {f}" for f in ("demo.rrd", "demo.png") if (result.run / f).exists())
+    shown = {"demo.rrd": "demo.rrd", "demo.png": "demo.png"}
+    if result.picture and "matplotlib" in result.picture:  # said where no viewer could render
+        shown["demo.png"] = f"demo.png {result.picture}"
+    extra = "".join(f", {shown[f]}" for f in shown if (result.run / f).exists())
     console.print(f"run folder: {result.run} (bus.log, nodes/, summary.json{extra})")
     print("", file=sys.stderr)

@@ -67,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_figures:
         print(f"  figures: {out / 'figures'}")
     if rep.recording is not None:
-        shot = "" if rep.recording.png else f" (no screenshot: {rep.recording.problem})"
-        print(f"  rerun:   {rep.recording.rrd}{shot}")
+        rec = rep.recording
+        shot = "" if rec.png else f" (no screenshot: {rec.problem})"
+        if rec.png and rec.renderer and "matplotlib" in rec.renderer:
+            shot = f" (picture {rec.renderer})"
+        print(f"  rerun:   {rec.rrd}{shot}")
     return 0

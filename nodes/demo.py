@@ -79,6 +79,7 @@ class DemoResult:
     missed_start: list[str] = field(default_factory=list)
     emcy: list[dict[str, Any]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # what went wrong beside the run
+    picture: str | None = None  # how demo.png was made (canflock.recording.snapshot)
 
 
 class RunHooks(Protocol):
@@ -509,11 +510,11 @@ class Demo:
                 result.dead.setdefault(c.name, "did not stop; killed")
 
     def _screenshot(self) -> None:
-        from canflock.recording.snapshot import SnapshotError, snapshot
+        from canflock.recording.snapshot import SnapshotError, take_snapshot
 
         run = self.plan.run
         try:
-            snapshot(run / "demo.rrd", run / "demo.png")
+            self.result.picture = take_snapshot(run / "demo.rrd", run / "demo.png").describe()
         except (SnapshotError, OSError) as exc:  # the run itself is fine: say so, go on
             self.result.warnings.append(f"no screenshot of demo.rrd: {exc}")
 

@@ -180,7 +180,14 @@ def recording(rec: Snapshot | None) -> dict[str, Any] | None:
     if rec is None:
         return None
     png = RECORDING_PNG if rec.png is not None else None
-    return {"rrd": RECORDING, "png": png, "problem": rec.problem, "hz": RECORDING_HZ}
+    plotted = png is not None and rec.renderer is not None and "matplotlib" in rec.renderer
+    return {
+        "rrd": RECORDING,
+        "png": png,
+        "problem": rec.problem,
+        "hz": RECORDING_HZ,
+        "drawn": rec.renderer if plotted else None,
+    }
 
 
 def report_data(rep: Study, found: Sequence[Finding]) -> dict[str, Any]:

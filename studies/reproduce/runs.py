@@ -181,6 +181,7 @@ class Recording:
     rrd: Path
     png: Path | None
     problem: str | None = None
+    renderer: str | None = None  # how the PNG was made (``Snapshot.describe``)
 
 
 def record_headline(rep: Reproduction) -> Recording:
@@ -200,10 +201,10 @@ def record_headline(rep: Reproduction) -> Recording:
     png.parent.mkdir(parents=True, exist_ok=True)
     png.unlink(missing_ok=True)  # no stale picture of an earlier run beside a failed one
     try:
-        snap.snapshot(rrd, png)
+        shot = snap.take_snapshot(rrd, png)
     except (snap.SnapshotError, OSError) as exc:
         return Recording(rrd, None, " ".join(str(exc).split()) or type(exc).__name__)
-    return Recording(rrd, png)
+    return Recording(rrd, png, renderer=shot.describe())
 
 
 def run_all(runs: list[Run], progress: Progress | None = None) -> None:

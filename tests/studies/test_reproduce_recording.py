@@ -145,7 +145,7 @@ def test_a_failed_snapshot_is_said_in_the_report_and_the_rrd_is_kept(
     def no_vulkan(rrd: Path, png: Path, **_: Any) -> None:
         raise snap.SnapshotError("the headless viewer exited (code 1): no Vulkan adapter")
 
-    monkeypatch.setattr(snap, "snapshot", no_vulkan)
+    monkeypatch.setattr(snap, "take_snapshot", no_vulkan)
     stale = tmp_path / "figures" / "recording.png"
     stale.parent.mkdir()
     stale.write_bytes(snap.PNG_MAGIC)  # from an earlier run: not to be shown as this one's
@@ -160,22 +160,31 @@ def test_a_failed_snapshot_is_said_in_the_report_and_the_rrd_is_kept(
     def oserror(rrd: Path, png: Path, **_: Any) -> None:
         raise OSError(8, "Exec format error")
 
-    monkeypatch.setattr(snap, "snapshot", oserror)
+    monkeypatch.setattr(snap, "take_snapshot", oserror)
     assert "Exec format error" in str(rp.record_headline(short_headline(tmp_path)).problem)
 
 
 def test_a_snapshot_is_linked_from_the_report(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    def fake(rrd: Path, png: Path, **_: Any) -> None:
-        assert rrd.is_file()
-        png.write_bytes(snap.PNG_MAGIC)
+    def fake(renderer: str, why: str | None) -> Any:
+        def take(rrd: Path, png: Path, **_: Any) -> snap.Snapshot:
+            assert rrd.is_file()
+            png.write_bytes(snap.PNG_MAGIC)
+            return snap.Snapshot(renderer, why)
 
-    monkeypatch.setattr(snap, "snapshot", fake)
+        return take
+
+    monkeypatch.setattr(snap, "take_snapshot", fake(snap.VIEWER, None))
     rec = rp.record_headline(short_headline(tmp_path))
     assert rec.png == tmp_path / "figures" / "recording.png" and rec.problem is None
     shown = "![Experiment 2, set A, b1, APF+SMC in the rig's rerun view](figures/recording.png)"
     assert f"\n{shown}\n" in rr.recording_section(rec)
+    assert "matplotlib" not in rr.recording_section(rec)
+    monkeypatch.setattr(snap, "take_snapshot", fake(snap.PLOT, "no Vulkan adapter"))
+    text = rr.recording_section(rp.record_headline(short_headline(tmp_path)))
+    assert f"\n{shown}\n" in text
+    assert "drawn from the recording's data with matplotlib (rendered by matplotlib: no " in text
 
 
 @pytest.mark.slow
@@ -185,7 +194,7 @@ def test_reproduce_goes_on_without_a_snapshot_and_skips_the_recording_on_request
     def fail(rrd: Path, png: Path, **_: Any) -> None:
         raise snap.SnapshotError("no viewer here")
 
-    monkeypatch.setattr(snap, "snapshot", fail)
+    monkeypatch.setattr(snap, "take_snapshot", fail)
     rep = rp.reproduce(tmp_path / "with", figures=False)
     report = (tmp_path / "with" / "report.md").read_text()
     assert "## The same run in the rig's rerun view" in report and "no viewer here" in report

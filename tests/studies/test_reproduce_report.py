@@ -123,7 +123,9 @@ def made_up(recording: dict[str, object] | None) -> str:
 
 
 def test_the_report_template_renders_every_section_from_made_up_data() -> None:
-    text = made_up({"rrd": "r.rrd", "png": None, "problem": "no adapter", "hz": 100.0})
+    text = made_up(
+        {"rrd": "r.rrd", "png": None, "problem": "no adapter", "hz": 100.0, "drawn": None}
+    )
     for heading in (*SECTIONS, RERUN):
         assert f"\n{heading}\n\n" in f"\n{text}"
     assert "| set | reading | b form | horizon | J1 / J2 (stop) |\n|---|---|---|---|---|\n" in text
@@ -132,7 +134,9 @@ def test_the_report_template_renders_every_section_from_made_up_data() -> None:
     assert "**X** (`figures/x.png`)\n\n![X](figures/x.png)\n\n" in text
     assert "(`canflock snapshot` failed: no adapter); open the recording with `rerun r.rrd`" in text
     assert text.endswith("`rerun r.rrd`.\n\n") and "\n\n\n" not in text
-    shot = made_up({"rrd": "r.rrd", "png": "figures/r.png", "problem": None, "hz": 100.0})
+    shot = made_up(
+        {"rrd": "r.rrd", "png": "figures/r.png", "problem": None, "hz": 100.0, "drawn": None}
+    )
     assert "at 100 Hz;" in shot and shot.endswith("rerun view](figures/r.png)\n\n")
     assert RERUN not in made_up(None)
 
