@@ -126,7 +126,8 @@ def _run(args: argparse.Namespace) -> int:
     from canflock.rig.sweep import SweepError
     from canflock.studies.experiments.modes import NO_VCAN, ModeUnavailable
     from canflock.studies.experiments.plan import load_plan
-    from canflock.studies.experiments.run import done_keys, read_records, run_sweep
+    from canflock.studies.experiments.results import done_keys, read_records
+    from canflock.studies.experiments.run import run_sweep
 
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be >= 1 (got {args.jobs})")

@@ -1,18 +1,12 @@
-"""``canflock faults``: the fault campaign (see ``canflock.studies.faults.campaign``)."""
+"""``canflock faults``: the fault campaign (see ``canflock.studies.faults.campaign``, played by
+``canflock.studies.faults.run``)."""
 
 from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import sys
-import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    from canflock.rig.rig import Rig
-    from canflock.studies.faults.campaign import Fault
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -45,13 +39,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 RATE_HZ = 500.0
-OVERLOAD = 0.25  # a run in which a node overran this share of its periods did not keep real time
 
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.cli.common import UsageError, fail_usage
     from canflock.rig import scenario_file
-    from canflock.studies.faults.campaign import campaign, mount_tmpfs, select
+    from canflock.studies.faults.campaign import campaign, probe_tmpfs, select
+    from canflock.studies.faults.run import run_campaign, write_results
 
     try:
         if not 1 <= args.motors <= 8:
@@ -81,67 +75,13 @@ def _run(args: argparse.Namespace) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
         if any(f.tmpfs_bytes for f in faults):  # fail now, not after the other faults ran
-            probe = out / ".tmpfs-probe"
-            mount_tmpfs(probe, 1 << 20)
-            import subprocess
-
-            subprocess.run(["umount", str(probe)], check=False, capture_output=True)
-            probe.rmdir()
+            probe_tmpfs(out)
     except OSError as exc:
         return fail_usage(UsageError(f"cannot create the campaign folder {out}: {exc}"))
     except RuntimeError as exc:
         return fail_usage(UsageError(f"{exc} (or leave it out: --only ...)"))
-    return campaign_main(faults, rig, data, out)
-
-
-def overload(run: Path) -> str | None:
-    """Which node of a run did not keep real time (overran > OVERLOAD of its periods)."""
-    worst = None
-    for p in sorted((run / "nodes").glob("*.json")):
-        try:
-            share = json.loads(p.read_text()).get("loop", {}).get("overrun_share") or 0.0
-        except (ValueError, OSError, AttributeError):
-            continue
-        if share > OVERLOAD and (worst is None or share > worst[1]):
-            worst = (p.stem, share)
-    return None if worst is None else f"{worst[0]} overran {100 * worst[1]:.0f} % of its periods"
-
-
-def campaign_main(faults: list[Fault], rig: Rig, data: dict[str, Any], out: Path) -> int:
-    from canflock.studies.faults.campaign import run_fault
-    from canflock.studies.faults.check import judge, table_markdown
-
-    rows = []
-    hb = rig.network.heartbeat_ms / 1000.0
-    for k, fault in enumerate(faults, 1):
-        print(f"[{k}/{len(faults)}] {fault.name}: {fault.title} ...", file=sys.stderr, flush=True)
-        t0 = time.monotonic()
-        fr = run_fault(fault, rig, data, out)
-        row = judge(fr, rig)
-        busy = overload(fr.run)
-        if not row.ok and busy is not None:  # the host, not the rig, may have failed it: once more
-            print(f"      failed on an overloaded host ({busy}): once more", file=sys.stderr)
-            fr = run_fault(fault, rig, data, out)
-            row = judge(fr, rig)
-            row.figures["rerun"] = f"the first run failed on an overloaded host ({busy})"
-        rows.append(row)
-        verdict = "ok" if row.ok else "FAILED: " + "; ".join(row.failures)
-        dets = ", ".join(
-            f"{d.kind} {'-' if d.measured_s is None else f'{d.measured_s * 1e3:.0f} ms'}"
-            for d in row.detections
-        )
-        print(
-            f"      {verdict} ({time.monotonic() - t0:.0f} s) | {dets} | {row.data_lost}",
-            file=sys.stderr,
-            flush=True,
-        )
-    md = (
-        f"# Fault campaign: {rig.scenario.name}, {rig.scenario.n} followers, heartbeat "
-        f"T = {hb * 1e3:.0f} ms\n\n" + table_markdown(rows, hb)
-    )
-    (out / "faults.md").write_text(md)
-    (out / "faults.json").write_text(json.dumps([r.as_dict() for r in rows], indent=1, default=str))
-    print(md)
+    rows = run_campaign(faults, rig, data, out, say=_say)
+    print(write_results(out, rows, rig))
     failed = [r.name for r in rows if not r.ok]
     print(
         f"canflock faults: {len(rows) - len(failed)}/{len(rows)} faults had their expected "
@@ -149,3 +89,7 @@ def campaign_main(faults: list[Fault], rig: Rig, data: dict[str, Any], out: Path
         file=sys.stderr,
     )
     return 1 if failed else 0
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)

@@ -1,10 +1,12 @@
-"""The figures of a sweep's report (``canflock.studies.experiments.report``), matplotlib (Agg).
+"""The figures of a sweep's report (``canflock.studies.experiments.report``), matplotlib.
 
 J and convergence time against each axis (median over repetitions, bars from min to max; for
 numeric axes also relative to the first value), reference latency histograms per mode with
 each point's bound, bus load against the follower count beside the modelled utilization,
 and J of one mode against another per point. Every function reads the rows of
 ``results.json`` and the plan, draws into ``path`` and returns it (None: nothing to draw).
+Each draws on a ``matplotlib.figure.Figure`` of its own (no pyplot, no backend chosen here:
+saving a figure to a .png renders it with Agg).
 """
 
 from __future__ import annotations
@@ -14,12 +16,16 @@ import re
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from canflock.rig.sweep import shown
-from canflock.studies.experiments.run import LATENCY_EDGES_S
+from canflock.studies.experiments.results import LATENCY_EDGES_S
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 MAX_LINES = 8  # lines per plot; with more groups, some axes are merged into each line
 MAX_HIST = 10  # points per latency histogram
@@ -80,21 +86,19 @@ def _color(k: int) -> str:
     return palette[k % len(palette)]
 
 
-def _plt() -> Any:
-    import matplotlib
+def _figure(width: float = 7.0, height: float = 4.2) -> tuple[Figure, Axes]:
+    """A figure of its own and its axes (no pyplot: no global figure state, no backend)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(figsize=(width, height))
+    return fig, fig.subplots()
 
 
-def _save(fig: Any, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     from canflock.studies.figures import DPI
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
-    _plt().close(fig)
     return path
 
 
@@ -133,8 +137,7 @@ def plot_metric(
     numeric = _is_numeric(values)
     ok = [r for r in rows if r.get("status") == "ok"]
     groups, aggregated = _groups(plan, ok, axis["label"])
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    fig, ax = _figure()
     drawn: list[float] = []
     positive = True
     for k, (name, members) in enumerate(groups.items()):
@@ -158,7 +161,6 @@ def plot_metric(
         color = _color(k)
         ax.errorbar(xs, med, yerr=[lo, hi], marker="o", ms=4, capsize=3, color=color, label=name)
     if not drawn:
-        plt.close(fig)
         return None
     if not numeric:
         ax.set_xticks(range(len(values)), [str(v) for v in values])
@@ -197,8 +199,7 @@ def plot_latency(
     ids = list(counts)
     if len(ids) > MAX_HIST:
         ids = [ids[round(k)] for k in np.linspace(0, len(ids) - 1, MAX_HIST)]
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    fig, ax = _figure()
     for k, pid in enumerate(ids):
         color = _color(k)
         c = counts[pid]
@@ -230,8 +231,7 @@ def plot_bus_load(plan: dict[str, Any], rows: Sequence[dict[str, Any]], path: Pa
         return None
     ok = [r for r in rows if r.get("status") == "ok"]
     groups, _ = _groups(plan, ok, axis["label"])
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    fig, ax = _figure()
     for k, (name, members) in enumerate(groups.items()):
         color = _color(k)
         xs = [v for v in axis["values"] if any(r.get(axis["label"]) == v for r in members)]
@@ -258,8 +258,7 @@ def plot_modes(plan: dict[str, Any], records: Sequence[dict[str, Any]], path: Pa
     first = plan["modes"][0]
     if not pairs or len(plan["modes"]) < 2:
         return None
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.5, 5.0))
+    fig, ax = _figure(5.5, 5.0)
     lim = []
     for k, mode in enumerate(plan["modes"][1:]):
         for p, by in pairs:

@@ -6,6 +6,10 @@ time against each axis with the spread over repetitions, reference latency histo
 load against the follower count, one mode against another) and ``report.md`` with the plots
 inlined, the medians per point, the flagged points and, for sweeps with several modes, the
 difference between the modes per point. ``canflock experiment report OUT`` calls it again.
+
+report.md is the template ``report.md.j2`` (beside this module) filled from ``report_data``:
+the plan, the counts, and the tables' rows as numbers (None where there is none), which the
+template formats.
 """
 
 from __future__ import annotations
@@ -14,13 +18,16 @@ import csv
 import json
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from canflock.rig.sweep import MEASURED
 from canflock.studies.experiments.plots import median, mode_pairs, num, write_plots
-from canflock.studies.experiments.run import PLAN, RESULTS, read_records
+from canflock.studies.experiments.results import PLAN, RESULTS, read_records
+from canflock.studies.report import render
+
+PACKAGE = __package__ or "canflock.studies.experiments"
 
 FIRST = ("point", "label", "mode", "rep", "seed", "status", "error")
 RIG = ("followers", "controller_kind", "bitrate", "layout", "control_hz", "reference_hz",
@@ -94,15 +101,6 @@ def write_tables(out: Path, plan: dict[str, Any], records: Sequence[dict[str, An
 # --- statistics ---------------------------------------------------------------------------------
 
 
-def _fmt(v: float, scale: float = 1.0, digits: int = 4) -> str:
-    return "-" if not math.isfinite(v) else f"{v * scale:.{digits}g}"
-
-
-def _fixed(v: float, scale: float, decimals: int = 0) -> str:
-    """Microseconds and percent: fixed decimals."""
-    return "-" if not math.isfinite(v) else f"{v * scale:.{decimals}f}"
-
-
 def per_point(
     plan: dict[str, Any], records: Sequence[dict[str, Any]]
 ) -> list[tuple[dict[str, Any], str, list[dict[str, Any]]]]:
@@ -122,10 +120,106 @@ def per_point(
 # --- report.md ---------------------------------------------------------------------------------
 
 
-def _table(head: Sequence[str], body: Iterable[Sequence[str]]) -> list[str]:
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(row) + " |" for row in body]
-    return lines
+def _finite(v: float) -> float | None:
+    """A table value for the template: None where there is no number (shown as "-")."""
+    return v if math.isfinite(v) else None
+
+
+def median_row(p: dict[str, Any], mode: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """One line of "Medians per point": the medians over the ok runs, the point's bound."""
+
+    def med(key: str) -> float | None:
+        return _finite(median(r.get(key) for r in rows))
+
+    bound = p["bound"] or {}
+    return {
+        "id": p["id"],
+        "label": p["label"],
+        "mode": mode,
+        "runs": len(rows),
+        "J": med("J"),
+        "t_all_s": med("t_track_all_s_0.05"),
+        "latency_p99_s": med("latency_worst_p99_s"),
+        "limit_s": _finite(num(bound.get("limit_s"))),
+        "utilization": _finite(num(bound.get("utilization"))),
+        "bus_load": med("bus_load"),
+        "safe_stops": med("safe_stops"),
+        "flagged": sum(bool(r.get("flagged")) for r in rows),
+    }
+
+
+def mode_rows(plan: dict[str, Any], records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The lines of "Modes against <first mode>": per point run in the first mode and another,
+    the medians of both and the ratio of J."""
+    first = plan["modes"][0]
+    out = []
+    for p, by in mode_pairs(plan, records):
+        if first not in by:
+            continue
+
+        def of(key: str, mode: str, by: dict[str, list[dict[str, Any]]] = by) -> float:
+            return median(r.get(key) for r in by[mode])
+
+        j0 = of("J", first)
+        for mode in plan["modes"][1:]:
+            if mode not in by:
+                continue
+            j = of("J", mode)
+            out.append(
+                {
+                    "label": p["label"],
+                    "mode": mode,
+                    "J_first": _finite(j0),
+                    "J": _finite(j),
+                    "J_ratio": _finite(j / j0 if j0 else math.nan),
+                    "t_all_first_s": _finite(of("t_track_all_s_0.05", first)),
+                    "t_all_s": _finite(of("t_track_all_s_0.05", mode)),
+                    "latency_first_p99_s": _finite(of("latency_worst_p99_s", first)),
+                    "latency_p99_s": _finite(of("latency_worst_p99_s", mode)),
+                    "lateness_p99_s": _finite(of("loop_lateness_p99_s", mode)),
+                }
+            )
+    return out
+
+
+def report_data(
+    out: Path,
+    plan: dict[str, Any],
+    records: Sequence[dict[str, Any]],
+    plots: Sequence[tuple[str, Path]],
+) -> dict[str, Any]:
+    """What ``report.md.j2`` is filled from."""
+    n_runs = sum(
+        len(plan["modes"]) * plan["repetitions"] for p in plan["points"] if not p["skipped"]
+    )
+    ok = [r for r in records if r.get("status") == "ok"]
+    failed = [r for r in records if r.get("status") != "ok"]
+    return {
+        "plan": plan,
+        "runs": {
+            "ok": len(ok),
+            "failed": len(failed),
+            "of": n_runs,
+            "unfinished": len(records) < n_runs,
+        },
+        "flagged": sorted({(r["row"]["label"], r["mode"]) for r in ok if r["row"].get("flagged")}),
+        "medians": [median_row(p, mode, rows) for p, mode, rows in per_point(plan, records)],
+        "measured": any(m in MEASURED for m in plan["modes"]),
+        "first": plan["modes"][0],
+        "modes": mode_rows(plan, records) if mode_pairs(plan, records) else None,
+        "plots": [{"title": t, "path": path.relative_to(out).as_posix()} for t, path in plots],
+        "failed": [
+            {
+                "label": r["row"].get("label", r["point"]),
+                "mode": r["mode"],
+                "rep": r["rep"],
+                "error": r.get("error", ""),
+            }
+            for r in failed
+        ],
+        "skipped": [p for p in plan["points"] if p["skipped"]],
+        "files": {"results": RESULTS, "plan": PLAN},
+    }
 
 
 def markdown(
@@ -134,157 +228,8 @@ def markdown(
     records: Sequence[dict[str, Any]],
     plots: Sequence[tuple[str, Path]],
 ) -> str:
-    """The report's text."""
-    n_runs = sum(
-        len(plan["modes"]) * plan["repetitions"] for p in plan["points"] if not p["skipped"]
-    )
-    ok = [r for r in records if r.get("status") == "ok"]
-    failed = [r for r in records if r.get("status") != "ok"]
-    seeds = f"{plan['seed']}..{plan['seed'] + plan['repetitions'] - 1}"
-    lines = [f"# Sweep {plan['name']}", ""]
-    if plan["description"]:
-        lines += [plan["description"], ""]
-    lines += [
-        f"- base scenario: `{plan['base']}`; modes: {', '.join(plan['modes'])}; "
-        f"repetitions: {plan['repetitions']} (seeds {seeds}); duration: "
-        f"{plan['duration_s'] if plan['duration_s'] is not None else 'the base scenario'}"
-        f"{' s' if plan['duration_s'] is not None else ''}; sweep hash `{plan['hash']}`",
-        "- axes: "
-        + "; ".join(
-            f"**{a['label']}** ({a['kind']}): {', '.join(map(str, a['values']))}"
-            for a in plan["axes"]
-        ),
-        f"- runs: {len(ok)} ok, {len(failed)} failed, of {n_runs}"
-        + (" (the sweep did not finish: run it again to resume)" if len(records) < n_runs else ""),
-        "",
-        "Latency is the reference frame's, from the leader's send to a follower's receipt; the "
-        "bound is the response-time analysis of the point's frame set (Davis et al. 2007) plus "
-        "the 99th percentile of the added delay. A run is flagged when its worst follower's "
-        "latency p99 exceeds it.",
-        "",
-    ]
-    skipped = [p for p in plan["points"] if p["skipped"]]
-    flagged = sorted({(r["row"]["label"], r["mode"]) for r in ok if r["row"].get("flagged")})
-    lines += ["## Flagged points", ""]
-    lines += [f"- {label} ({mode})" for label, mode in flagged] or ["None."]
-    lines += ["", "## Medians per point", ""]
-    body = []
-    for p, mode, rows in per_point(plan, records):
-
-        def med(key: str, rows: list[dict[str, Any]] = rows) -> float:
-            return median(r.get(key) for r in rows)
-
-        bound = p["bound"] or {}
-        body.append(
-            [
-                f"`{p['id']}`",
-                p["label"],
-                mode,
-                f"{len(rows)}",
-                _fmt(med("J")),
-                _fmt(med("t_track_all_s_0.05"), digits=3),
-                _fixed(med("latency_worst_p99_s"), 1e6),
-                _fixed(num(bound.get("limit_s")), 1e6),
-                _fixed(num(bound.get("utilization")), 100, 1),
-                _fixed(med("bus_load"), 100, 1),
-                _fmt(med("safe_stops"), digits=3),
-                f"{sum(bool(r.get('flagged')) for r in rows)}",
-            ]
-        )
-    lines += _table(
-        [
-            "id",
-            "point",
-            "mode",
-            "runs",
-            "J",
-            "t all 0.05 (s)",
-            "latency p99 (us)",
-            "bound + delay (us)",
-            "model util. (%)",
-            "bus load (%)",
-            "safe stops",
-            "flagged",
-        ],
-        body,
-    )
-    if any(m in MEASURED for m in plan["modes"]):
-        lines += [
-            "",
-            "Bus load is the bus's own measure: in the measured modes the broker's, over its "
-            "whole life (the start-up before the start command included), so it reads below the "
-            "modelled utilization of the frame set.",
-        ]
-    pairs = mode_pairs(plan, records)
-    if pairs:
-        first = plan["modes"][0]
-        lines += ["", f"## Modes against {first}", ""]
-        lines += ["Medians per point; ratio = other mode / " + first + ".", ""]
-        body = []
-        for p, by in pairs:
-            if first not in by:
-                continue
-
-            def of(key: str, mode: str, by: dict[str, list[dict[str, Any]]] = by) -> float:
-                return median(r.get(key) for r in by[mode])
-
-            j0 = of("J", first)
-            for mode in plan["modes"][1:]:
-                if mode not in by:
-                    continue
-                j = of("J", mode)
-                body.append(
-                    [
-                        p["label"],
-                        mode,
-                        _fmt(j0),
-                        _fmt(j),
-                        _fmt(j / j0 if j0 else math.nan, digits=3),
-                        _fmt(of("t_track_all_s_0.05", first), digits=3),
-                        _fmt(of("t_track_all_s_0.05", mode), digits=3),
-                        _fixed(of("latency_worst_p99_s", first), 1e6),
-                        _fixed(of("latency_worst_p99_s", mode), 1e6),
-                        _fixed(of("loop_lateness_p99_s", mode), 1e6),
-                    ]
-                )
-        lines += _table(
-            [
-                "point",
-                "mode",
-                f"J {first}",
-                "J",
-                "J ratio",
-                f"t all 0.05 {first} (s)",
-                "t all 0.05 (s)",
-                f"latency p99 {first} (us)",
-                "latency p99 (us)",
-                "loop lateness p99 (us)",
-            ],
-            body,
-        )
-    if plots:
-        lines += ["", "## Plots", ""]
-        for title, path in plots:
-            lines += [f"### {title}", "", f"![{title}]({path.relative_to(out).as_posix()})", ""]
-    if failed:
-        lines += ["", "## Failed runs", ""]
-        lines += [
-            f"- {r['row'].get('label', r['point'])} ({r['mode']}, repetition {r['rep']}): "
-            f"{r.get('error', '')}"
-            for r in failed
-        ]
-    if skipped:
-        lines += ["", "## Points not run", ""]
-        lines += [f"- {p['label']}: {p['skipped']}" for p in skipped]
-    lines += [
-        "",
-        "## Files",
-        "",
-        f"- `results.csv`, `results.json`: one row per run; `{RESULTS}`: every run as it "
-        f"finished; `{PLAN}`: the points; `plots/`",
-        "",
-    ]
-    return "\n".join(lines)
+    """The report's text: ``report.md.j2`` filled from ``report_data``."""
+    return render(PACKAGE, "report.md.j2", **report_data(out, plan, records, plots))
 
 
 def write_report(out: Path) -> list[Path]:

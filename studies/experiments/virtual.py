@@ -18,7 +18,7 @@ A rig on a bus in three steps, each in its own layer:
 3. ``simulate_network`` (``canflock.control.netsim``): the compiled network kernel.
 
 With the same rig and faults this is the node classes stepped in lockstep on a
-``VirtualSegment``, sample for sample (tests/nodes/test_netsim.py): the same frames in the same
+``VirtualSegment``, sample for sample (tests/studies/test_netsim.py): the same frames in the same
 order through the same model and random draws, the same E2E decisions, the same numerics. The
 motors' emergency frames (safe stop entered or left) depend on the run; ``rig_schedule`` finds
 them by rerunning the schedule until they settle. Where this differs from a demo run:

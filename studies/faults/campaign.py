@@ -16,25 +16,31 @@ supervisor's seat, on the bus clock:
 - and afterwards from the run folder, ``reference timeout``: the first safe-stop period in a
   follower's own samples (the node-local detection, exact to its control period).
 
-``faults_check`` turns the run folder into the outcome and the "data lost" account.
+The campaign itself is data: ``faults.toml`` beside this module (``campaign(n)`` reads it and
+checks it). ``canflock.studies.faults.check`` turns a run folder into the outcome and the "data
+lost" account, ``canflock.studies.faults.run`` plays the whole campaign.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
 import threading
+import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from canflock.nodes.demo import RunContext, run_demo
-from canflock.protocol.ids import EmcyReason
+from canflock.protocol.ids import EmcyReason, MotorStatus
 from canflock.rig.rig import Rig
+from canflock.sim_bus.capabilities import BrokerControl, receive_errors
 
 LOSS_PERIODS = 3.0  # heartbeat consumer: a node is lost after this many silent periods
 POLL_S = 0.02  # the demo's run loop
@@ -43,10 +49,52 @@ PRESENCE_QUERY_S = 0.2  # how long a presence query may take
 PRESENCE_POLL_S = 0.25  # look at the presence tokens at least this often
 MONITOR_S = 0.05  # bus faults: the broker's statistics (error frames, node states) this often
 SCHED_SLACK_S = 0.05  # bounds seen by the supervisor's loop allow this much lateness
-INJECT_S = 1.5  # after the start command
-DURATION_S = 4.5
-OUTAGE_S = 0.8  # a frozen node's or a bus-off's length: well past the heartbeat loss time
-BABBLER = {"arbitration_id": 0, "share": 1.0, "name": "babbler"}  # the highest priority, always
+
+# What a step may do (faults.toml's `action`): whether it names a target (a node or service)
+# and what its `arg` is (None: it takes none)
+ACTIONS: dict[str, tuple[bool, str | None]] = {
+    "kill": (True, None),  # SIGKILL
+    "stop": (True, None),  # SIGSTOP
+    "cont": (True, None),  # SIGCONT
+    "restart": (True, None),  # start the node or service again
+    "bus_faults": (False, "a table"),  # the broker's fault table, as a scenario's [bus.faults]
+    "bus_off": (True, "a number"),  # the broker puts the target bus-off; recover_after_s
+    "fill": (False, None),  # fill the run folder's disk
+    "none": (False, None),  # marks the end of the fault
+}
+ARGS: dict[str, type | tuple[type, ...]] = {"a table": dict, "a number": (int, float)}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a fault's run must end in (``canflock.studies.faults.check`` checks it): the words
+    of the campaign table ("{target}": the fault's target), and the state the followers are in
+    at the end: those in ``followers`` ("others": every follower but the fault's target; "all";
+    None: not looked at) in ``state``."""
+
+    says: str
+    followers: str | None
+    state: str = MotorStatus.RUNNING.name
+
+
+SAFE_STOP = MotorStatus.SAFE_STOP.name
+OUTCOMES = {
+    "followers_safe_stop": Outcome(
+        "every follower brought its motor to a safe stop", "others", SAFE_STOP
+    ),
+    "bus_gone": Outcome(
+        "every node lost the bus; every follower safe-stopped on its own timer", "others", SAFE_STOP
+    ),
+    "others_run": Outcome("the other followers kept running; {target} reported dead", "others"),
+    "rig_runs": Outcome("the CAN rig ran on; the recording stops at the kill", "all"),
+    "rig_runs_partial_rrd": Outcome(
+        "the CAN rig ran on; the recording reads up to the kill", "all"
+    ),
+    "all_recover": Outcome("detected, then every node recovered and ran to the end", "all"),
+    "rig_runs_zenoh_gap": Outcome("the CAN rig ran on; the recording has a counted gap", "all"),
+    # no samples to look at (the disk refused them): the check is the heartbeats
+    "disk_full": Outcome("the rig ran to the end; writes refused with a clear error", None),
+}
 
 
 @dataclass(frozen=True)
@@ -54,24 +102,25 @@ class Step:
     """One action of a fault script, ``at_s`` after the start command."""
 
     at_s: float
-    action: str  # kill | stop | cont | restart | bus_faults | bus_off
+    action: str  # one of ACTIONS
     target: str = ""  # a node or service name
     arg: Any = None  # bus_faults: the faults table; bus_off: recover_after_s
 
 
 @dataclass(frozen=True)
 class Fault:
-    """A fault: its script, the detections it must cause, what its outcome must be."""
+    """A fault: its script, the detections it must cause, what its outcome must be, how long
+    its run is (``campaign`` builds them from ``faults.toml``)."""
 
     name: str
     title: str
     steps: tuple[Step, ...]
     expect: tuple[str, ...]  # detection kinds, e.g. "heartbeat lost:motor-1"
-    outcome: str  # the check in faults_check.OUTCOMES
+    outcome: str  # one of OUTCOMES
     target: str = ""
     tmpfs_bytes: int | None = None  # run folder on a tmpfs of this size (disk full)
     zenoh: bool = True
-    duration_s: float = DURATION_S
+    duration_s: float = field(kw_only=True)  # the run, from the start command
 
     @property
     def inject_s(self) -> float:
@@ -82,137 +131,182 @@ class Fault:
         return self.steps[-1].at_s if len(self.steps) > 1 else None
 
 
-def campaign(n: int) -> tuple[Fault, ...]:
-    """Every fault of the campaign for a rig of ``n`` followers."""
-    t0, back = INJECT_S, INJECT_S + OUTAGE_S
+# -- the campaign: faults.toml --------------------------------------------------------------------
+
+TIME = re.compile(r"^(inject|back)(?:\s*\+\s*(\d+(?:\.\d*)?|\.\d+))?$")  # a step's named time
+TIMES = ("inject_s", "outage_s", "duration_s")  # [times]
+FAULT_KEYS = {"name": str, "title": str, "steps": list, "expect": list, "outcome": str}
+FAULT_OPTIONAL = {"each": str, "target": str, "tmpfs_mib": int, "extra_duration_s": (int, float)}
+STEP_KEYS = {"at": (int, float, str), "action": str}
+STEP_OPTIONAL = {"target": str, "arg": (dict, int, float, str)}
+
+
+class CampaignError(ValueError):
+    """A fault table that cannot be played, naming the fault and the key (the shipped table is
+    checked by the tests)."""
+
+
+def campaign(n: int, table: dict[str, Any] | None = None) -> tuple[Fault, ...]:
+    """Every fault of the campaign (``faults.toml``, or ``table``) for a rig of n followers;
+    CampaignError for a table that cannot be played."""
+    data = table if table is not None else load_table()
+    times = _times(data)
     motors = [f"motor-{i}" for i in range(1, n + 1)]
-    refs = tuple(f"reference timeout:{m}" for m in motors)
-    resumed = tuple(f"EMCY resumed:{m}" for m in motors)
-    out: list[Fault] = [
-        Fault(
-            "kill-leader",
-            "kill -9 leader",
-            (Step(t0, "kill", "leader"),),
-            ("heartbeat lost:leader", *refs),
-            "followers_safe_stop",
-            "leader",
-        )
-    ]
-    for m in motors:
-        out.append(
-            Fault(
-                f"kill-{m}",
-                f"kill -9 {m}",
-                (Step(t0, "kill", m),),
-                (f"heartbeat lost:{m}",),
-                "others_run",
-                m,
-            )
-        )
-    out += [
-        Fault(
-            "kill-bridge",
-            "kill -9 bridge",
-            (Step(t0, "kill", "bridge"),),
-            ("presence lost:bridge",),
-            "rig_runs",
-            "bridge",
-        ),
-        Fault(
-            "kill-recorder",
-            "kill -9 recorder",
-            (Step(t0, "kill", "recorder"),),
-            ("presence lost:recorder",),
-            "rig_runs_partial_rrd",
-            "recorder",
-        ),
-        Fault(
-            "kill-broker",
-            "kill -9 bus broker",
-            (Step(t0, "kill", "broker"),),
-            ("bus lost",),
-            "bus_gone",
-            "broker",
-        ),
-        Fault(
-            "leader-return",
-            f"leader frozen {OUTAGE_S:g} s (SIGSTOP), resumed",
-            (Step(t0, "stop", "leader"), Step(back, "cont", "leader")),
-            ("heartbeat lost:leader", *refs, "heartbeat back:leader", *resumed),
-            "all_recover",
-            "leader",
-        ),
-        Fault(
-            "freeze-motor-1",
-            f"motor-1 frozen {OUTAGE_S:g} s (SIGSTOP), resumed",
-            (Step(t0, "stop", "motor-1"), Step(back, "cont", "motor-1")),
-            ("heartbeat lost:motor-1", "heartbeat back:motor-1"),
-            "all_recover",
-            "motor-1",
-        ),
-        Fault(
-            "loss-burst",
-            "bus: every frame lost for 0.2 s",
-            (Step(t0, "bus_faults", arg={"loss": 1.0}), Step(t0 + 0.2, "bus_faults", arg={})),
-            refs,
-            "all_recover",
-        ),
-        Fault(
-            "error-storm",
-            "bus: 30 % of transmissions destroyed by error frames for 0.3 s",
-            (
-                Step(t0, "bus_faults", arg={"error_rate": 0.3, "seed": 1}),
-                Step(t0 + 0.3, "bus_faults", arg={}),
-            ),
-            ("error frames",),
-            "all_recover",
-        ),
-        Fault(
-            "babbling",
-            "bus: a babbling node at id 0x000 for 0.6 s",
-            (
-                Step(t0, "bus_faults", arg={"interference": [BABBLER]}),
-                Step(t0 + 0.6, "bus_faults", arg={}),
-            ),
-            ("heartbeat lost:leader", *refs),
-            "all_recover",
-        ),
-        Fault(
-            "bus-off-motor-1",
-            f"bus-off of motor-1, rejoins after {OUTAGE_S:g} s",
-            (Step(t0, "bus_off", "motor-1", OUTAGE_S), Step(back, "none")),
-            ("bus off:motor-1", "heartbeat lost:motor-1", "heartbeat back:motor-1"),
-            "all_recover",
-            "motor-1",
-        ),
-        Fault(
-            "router-restart",
-            "zenoh router killed (-9), back after 1 s",
-            (Step(t0, "kill", "zenoh-router"), Step(t0 + 1.0, "restart", "zenoh-router")),
-            ("presence lost:recorder", "presence back:recorder"),
-            "rig_runs_zenoh_gap",
-            "zenoh-router",
-            duration_s=DURATION_S + 4.0,  # the clients retry with a growing period
-        ),
-        Fault(
-            "bridge-restart",
-            "bridge killed (-9) and restarted",
-            (Step(t0, "kill", "bridge"), Step(back, "restart", "bridge")),
-            ("presence lost:bridge", "presence back:bridge"),
-            "rig_runs_zenoh_gap",
-            "bridge",
-            duration_s=DURATION_S + 3.0,  # a new bridge takes ~2 s to start
-        ),
-        Fault(
-            "disk-full",
-            "run folder on a full disk (8 MiB tmpfs)",
-            (Step(t0, "fill"),),
-            (),
-            "disk_full",
-            tmpfs_bytes=8 << 20,
-        ),
-    ]
+    raws = data.get("fault")
+    if not isinstance(raws, list) or not raws:
+        raise CampaignError("the fault table has no [[fault]] entries")
+    extra = sorted(set(data) - {"times", "fault"})
+    if extra:
+        raise CampaignError(f"the fault table: unknown key {extra[0]!r}")
+    out: list[Fault] = []
+    for k, raw in enumerate(raws, 1):
+        if not isinstance(raw, dict):
+            raise CampaignError(f"fault #{k}: not a table")
+        where = f"fault {raw['name']!r}" if isinstance(raw.get("name"), str) else f"fault #{k}"
+        _keys(raw, FAULT_KEYS, FAULT_OPTIONAL, where)
+        if raw.get("each", "motor") != "motor":
+            raise CampaignError(f"{where}: each: {raw['each']!r} (the only one is 'motor')")
+        for motor in motors if raw.get("each") == "motor" else [None]:
+            out.append(_fault(raw, times, motors, motor, where))
+    names = [f.name for f in out]
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:
+        raise CampaignError(f"fault {twice[0]!r}: name: more than one fault has it")
     return tuple(out)
+
+
+def load_table() -> dict[str, Any]:
+    """The shipped fault table (``canflock/studies/faults/faults.toml``)."""
+    text = resources.files(__package__ or "canflock.studies.faults").joinpath("faults.toml")
+    return tomllib.loads(text.read_text(encoding="utf-8"))
+
+
+def _times(data: dict[str, Any]) -> dict[str, float]:
+    times = data.get("times")
+    if not isinstance(times, dict):
+        raise CampaignError("the fault table has no [times]")
+    for key in TIMES:
+        value = times.get(key)
+        if not _is_number(value) or value < 0:
+            raise CampaignError(f"[times]: {key}: a number >= 0 (got {value!r})")
+    if set(times) - set(TIMES):
+        raise CampaignError(f"[times]: unknown key {sorted(set(times) - set(TIMES))[0]!r}")
+    return {key: float(times[key]) for key in TIMES}
+
+
+def _is_number(value: Any) -> TypeGuard[float]:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _keys(
+    raw: dict[str, Any], required: dict[str, Any], optional: dict[str, Any], where: str
+) -> None:
+    """Every key of ``required`` there, no other key than those and ``optional``, each of its
+    type (CampaignError naming ``where`` and the key)."""
+    for key in required:
+        if key not in raw:
+            raise CampaignError(f"{where}: missing key {key!r}")
+    for key, value in raw.items():
+        kind = required.get(key, optional.get(key))
+        if kind is None:
+            raise CampaignError(f"{where}: unknown key {key!r}")
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise CampaignError(f"{where}: {key}: {value!r} is of the wrong type")
+
+
+def _fault(
+    raw: dict[str, Any],
+    times: dict[str, float],
+    motors: list[str],
+    motor: str | None,
+    where: str,
+) -> Fault:
+    def text(key: str, s: str) -> str:
+        """``s`` with "{motor}" (each = "motor") and "{outage_s...}" filled in."""
+        try:
+            return s.replace("{motor}", motor or "{motor}").format(outage_s=times["outage_s"])
+        except (KeyError, IndexError, ValueError) as exc:
+            raise CampaignError(f"{where}: {key}: cannot fill in {s!r} ({exc!r})") from None
+
+    if raw["outcome"] not in OUTCOMES:
+        known = ", ".join(OUTCOMES)
+        raise CampaignError(f"{where}: outcome: unknown {raw['outcome']!r} (known: {known})")
+    expect: list[str] = []
+    for kind in raw["expect"]:
+        if not isinstance(kind, str):
+            raise CampaignError(f"{where}: expect: {kind!r} is no detection kind")
+        if kind.endswith(":{motors}"):
+            expect += [kind.replace("{motors}", m) for m in motors]
+        else:
+            expect.append(text("expect", kind))
+    duration_s = times["duration_s"] + raw.get("extra_duration_s", 0.0)
+    steps = tuple(
+        _step(s, times, text, f"{where}: step {k}") for k, s in enumerate(raw["steps"], 1)
+    )
+    _check_times(steps, duration_s, where)
+    return Fault(
+        text("name", raw["name"]),
+        text("title", raw["title"]),
+        steps,
+        tuple(expect),
+        raw["outcome"],
+        text("target", raw.get("target", "")),
+        tmpfs_bytes=raw["tmpfs_mib"] << 20 if "tmpfs_mib" in raw else None,
+        duration_s=duration_s,
+    )
+
+
+def _step(raw: Any, times: dict[str, float], text: Callable[[str, str], str], where: str) -> Step:
+    if not isinstance(raw, dict):
+        raise CampaignError(f"{where}: not a table")
+    _keys(raw, STEP_KEYS, STEP_OPTIONAL, where)
+    action = raw["action"]
+    if action not in ACTIONS:
+        raise CampaignError(f"{where}: action: unknown {action!r} (known: {', '.join(ACTIONS)})")
+    targeted, kind = ACTIONS[action]
+    if targeted and "target" not in raw:
+        raise CampaignError(f"{where}: missing key 'target' ({action} names its target)")
+    if not targeted and "target" in raw:
+        raise CampaignError(f"{where}: target: {action} takes none")
+    arg = times["outage_s"] if raw.get("arg") == "outage" else raw.get("arg")
+    fits = arg is None if kind is None else isinstance(arg, ARGS[kind])
+    if not fits:
+        raise CampaignError(f"{where}: arg: {action} takes {kind or 'none'} (got {arg!r})")
+    return Step(_at(raw["at"], times, where), action, text("target", raw.get("target", "")), arg)
+
+
+def _at(at: float | str, times: dict[str, float], where: str) -> float:
+    if not isinstance(at, str):
+        return float(at)
+    m = TIME.match(at.strip())
+    if m is None:
+        raise CampaignError(f"{where}: at: {at!r} (a number, inject, back or inject + S)")
+    base = times["inject_s"] + (times["outage_s"] if m.group(1) == "back" else 0.0)
+    return base + float(m.group(2) or 0.0)
+
+
+def _check_times(steps: tuple[Step, ...], duration_s: float, where: str) -> None:
+    """Steps in time order, inside the run."""
+    if not steps:
+        raise CampaignError(f"{where}: steps: none")
+    for k, st in enumerate(steps, 1):
+        if not 0.0 <= st.at_s < duration_s:
+            raise CampaignError(
+                f"{where}: step {k}: at: {st.at_s:g} s is outside the run (0..{duration_s:g} s)"
+            )
+        if k > 1 and st.at_s < steps[k - 2].at_s:
+            raise CampaignError(f"{where}: step {k}: at: {st.at_s:g} s is before step {k - 1}")
+
+
+def select(faults: Sequence[Fault], names: Sequence[str] | None) -> list[Fault]:
+    """The faults named (all when None); ValueError naming an unknown one."""
+    if not names:
+        return list(faults)
+    by = {f.name: f for f in faults}
+    unknown = [n for n in names if n not in by]
+    if unknown:
+        raise ValueError(f"unknown fault {unknown[0]!r} (known: {', '.join(by)})")
+    return [by[n] for n in names]
 
 
 # -- watching a run ---------------------------------------------------------------------------
@@ -300,7 +394,7 @@ class Watch:
         if sup.bus_errors and not self._bus_errors:  # once: a lost bus does not come back
             self._event(now, "bus lost")
         self._bus_errors = sup.bus_errors
-        rec = int(getattr(sup.bus, "rec", 0) or 0)
+        rec = receive_errors(sup.bus)
         if rec > self._rec:
             self._event(now, "bus errors")
         self._rec = rec
@@ -327,8 +421,10 @@ class Watch:
     def _bus_monitor(self, ctx: RunContext, now: float) -> None:
         """The segment's own counters, as a bus analyser sees them: error frames, and each
         node's fault-confinement state (error passive, bus-off)."""
+        if not isinstance(ctx.sup.bus, BrokerControl):
+            return
         try:
-            bus = ctx.sup.bus.control({"op": "stats"})["bus"]  # type: ignore[attr-defined]
+            bus = ctx.sup.bus.control({"op": "stats"})["bus"]
         except Exception:
             return
         errors = int(bus.get("error_frames", 0))
@@ -396,17 +492,25 @@ class Watch:
         elif step.action == "restart":
             ctx.restart(step.target)
         elif step.action == "bus_faults":
-            reply = ctx.sup.bus.control({"op": "faults", "faults": step.arg})  # type: ignore[attr-defined]
+            reply = _broker(ctx).control({"op": "faults", "faults": step.arg})
             if not reply.get("ok"):
                 raise RuntimeError(f"the broker refused the faults: {reply}")
         elif step.action == "bus_off":
-            reply = ctx.sup.bus.control(  # type: ignore[attr-defined]
+            reply = _broker(ctx).control(
                 {"op": "bus_off", "node": step.target, "recover_after_s": step.arg}
             )
             if not reply.get("ok"):
                 raise RuntimeError(f"the broker has no node {step.target!r}")
         elif step.action == "fill" and self._fill is not None:
             self.obs.notes.append(self._fill(ctx.run))
+
+
+def _broker(ctx: RunContext) -> BrokerControl:
+    """The supervisor's bus as the broker's control channel (bus faults, bus-off)."""
+    bus = ctx.sup.bus
+    if not isinstance(bus, BrokerControl):
+        raise RuntimeError(f"the bus ({type(bus).__name__}) has no broker to take faults")
+    return bus
 
 
 def _reap(ctx: RunContext, name: str) -> None:
@@ -440,6 +544,15 @@ def mount_tmpfs(path: Path, size: int) -> None:
     )
     if done.returncode != 0:
         raise TmpfsError(f"cannot mount a tmpfs on {path}: {done.stderr.strip()}")
+
+
+def probe_tmpfs(folder: Path) -> None:
+    """Mount a small tmpfs under ``folder`` and unmount it: a TmpfsError now if the disk-full
+    fault cannot run (not after the other faults ran)."""
+    probe = folder / ".tmpfs-probe"
+    mount_tmpfs(probe, 1 << 20)
+    subprocess.run(["umount", str(probe)], check=False, capture_output=True)
+    probe.rmdir()
 
 
 def unmount(path: Path, keep: Path) -> None:
@@ -521,14 +634,3 @@ def run_fault(
             with contextlib.suppress(OSError):
                 mounted.rmdir()
     return FaultRun(fault, run, watch.obs, code, summary, dead, warnings, error)
-
-
-def select(faults: Sequence[Fault], names: Sequence[str] | None) -> list[Fault]:
-    """The faults named (all when None); ValueError naming an unknown one."""
-    if not names:
-        return list(faults)
-    by = {f.name: f for f in faults}
-    unknown = [n for n in names if n not in by]
-    if unknown:
-        raise ValueError(f"unknown fault {unknown[0]!r} (known: {', '.join(by)})")
-    return [by[n] for n in names]

@@ -26,10 +26,13 @@ from canflock.rig.rig import Rig
 from canflock.studies.faults.campaign import (
     LOSS_PERIODS,
     MONITOR_S,
+    OUTCOMES,
     POLL_S,
     SCHED_SLACK_S,
     ZENOH_LEASE_S,
+    Fault,
     FaultRun,
+    Observation,
 )
 
 WINDOW_SLACK_S = 0.1  # frames missed this long after the fault ended still count as its own
@@ -254,10 +257,10 @@ def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, i
 
 
 def judge(fr: FaultRun, rig: Rig) -> Row:
-    """The table row of one fault run (see the module docstring)."""
-    f, obs, run = fr.fault, fr.obs, fr.run
-    hb = rig.network.heartbeat_ms / 1000.0
-    motors = followers(run, rig.scenario.n)
+    """The table row of one fault run (see the module docstring): its detections, its
+    outcome's checks and its data-lost account, each from what the watch saw and the run
+    folder."""
+    f, obs = fr.fault, fr.obs
     row = Row(f.name, f.title, [], "")
     if fr.error:
         row.failures.append(f"the run failed: {fr.error}")
@@ -267,6 +270,41 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
         return row
     t_inj = obs.injected_at
     t_end = obs.restored_at if obs.restored_at is not None else t_inj
+    motors = followers(fr.run, rig.scenario.n)
+    row.detections = detections(f, obs, motors, rig, (t_inj, t_end))
+    row.failures += [f"not detected: {d.kind}" for d in row.detections if not d.ok]
+    rec = recorder_stats(fr.run)
+    row.outcome, failures, finals = outcome(fr, motors, rec)
+    row.failures += failures
+    lost = data_lost(fr, motors, rec, (t_inj, t_end))
+    row.data_lost = lost.text
+    row.failures += lost.failures
+    row.figures = {
+        "hb_period_s": rig.network.heartbeat_ms / 1000.0,
+        "finals": finals,
+        "refs_missed_in_fault": lost.refs_in_fault,
+        "refs_missed_outside": lost.refs_outside,
+        "refs_refused": lost.refs_refused,
+        "refs_not_on_the_bus": list(lost.refs_not_on_the_bus),
+        "recorder": None if rec is None else {k: rec[k] for k in ("logged", "missed", "restarts")},
+        "samples_lost": lost.samples_lost,
+        "bus_log_frames": lost.bus_log_frames,
+        "bus_frames": lost.bus_frames,
+        "dead": fr.dead,
+        "warnings": fr.warnings,
+        "events": [(round(t - t_inj, 6), k) for t, k in obs.events],
+    }
+    return row
+
+
+def detections(
+    f: Fault, obs: Observation, motors: list[Follower], rig: Rig, fault: tuple[float, float]
+) -> list[Detection]:
+    """Each detection the fault must cause, with its bound and its delay: from the fault's start
+    ``fault[0]`` (from its end ``fault[1]`` for "... back" and "... resumed"). A follower's
+    reference timeout is read from its own samples, the rest from what the watch saw."""
+    t_inj, t_end = fault
+    out = []
     for kind in f.expect:
         what, _, who = kind.partition(":")
         since = t_end if what.endswith(("back", "resumed")) else t_inj
@@ -275,70 +313,73 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
             seen = first_safe_stop(m, t_inj) if m is not None else None
         else:
             seen = obs.first(kind, since)
-        row.detections.append(
-            Detection(kind, bound_s(kind, rig), None if seen is None else max(0.0, seen - since))
-        )
-    for d in row.detections:
-        if not d.ok:
-            row.failures.append(f"not detected: {d.kind}")
-    # -- outcome
-    alive = [m for m in motors if m.name != f.target]
+        delay = None if seen is None else max(0.0, seen - since)
+        out.append(Detection(kind, bound_s(kind, rig), delay))
+    return out
+
+
+def outcome(
+    fr: FaultRun, motors: list[Follower], rec: dict[str, Any] | None
+) -> tuple[str, list[str], dict[str, str | None]]:
+    """(the outcome's words, the failures of its checks, every follower's state at the end).
+    Checked: no crash, finite control efforts, a recording that reads back, the followers'
+    states at the end (``OUTCOMES``), and what the outcome itself asks for."""
+    f, obs, run = fr.fault, fr.obs, fr.run
+    want = OUTCOMES[f.outcome]
+    failures = []
     # the state of the rig just before the stop command (after it the leader falls silent)
     t_stop = (obs.stopped_at or math.inf) - 0.05
     finals = {m.name: m.status_at(t_stop) for m in motors}
     for name in tracebacks(run):
-        row.failures.append(f"{name} crashed (traceback in logs/{name}.log)")
+        failures.append(f"{name} crashed (traceback in logs/{name}.log)")
     for m in motors:
         if m.arrays is not None and not np.all(np.isfinite(m.arrays["sample_u"])):
-            row.failures.append(f"{m.name}: a non-finite control effort")
-    rec = recorder_stats(run)
-    killed_recorder = f.target == "recorder"
-    bad_rrd = None
+            failures.append(f"{m.name}: a non-finite control effort")
     if f.zenoh and f.outcome != "disk_full":
-        bad_rrd = check_rrd(run / "demo.rrd", complete=not killed_recorder)
-    if bad_rrd:
-        row.failures.append(bad_rrd)
-    outcome = f.outcome
-    if outcome == "followers_safe_stop":
-        want = {m.name: MotorStatus.SAFE_STOP.name for m in alive}
-        row.outcome = "every follower brought its motor to a safe stop"
-    elif outcome == "bus_gone":
-        want = {m.name: MotorStatus.SAFE_STOP.name for m in alive}
-        row.outcome = "every node lost the bus; every follower safe-stopped on its own timer"
-    elif outcome == "others_run":
-        want = {m.name: MotorStatus.RUNNING.name for m in alive}
-        row.outcome = f"the other followers kept running; {f.target} reported dead"
-    else:
-        want = {m.name: MotorStatus.RUNNING.name for m in motors}
-        row.outcome = {
-            "rig_runs": "the CAN rig ran on; the recording stops at the kill",
-            "rig_runs_partial_rrd": "the CAN rig ran on; the recording reads up to the kill",
-            "all_recover": "detected, then every node recovered and ran to the end",
-            "rig_runs_zenoh_gap": "the CAN rig ran on; the recording has a counted gap",
-            "disk_full": "the rig ran to the end; writes refused with a clear error",
-        }[outcome]
-    if outcome == "disk_full":  # no samples to look at (the disk refused them): heartbeats
-        want = {}
+        bad_rrd = check_rrd(run / "demo.rrd", complete=f.target != "recorder")
+        if bad_rrd:
+            failures.append(bad_rrd)
+    if f.outcome == "disk_full":
         lost = sorted({k.split(":", 1)[1] for _, k in obs.events if k.startswith("heartbeat lost")})
         if lost:
-            row.failures.append(f"heartbeats lost on a full disk: {', '.join(lost)}")
-    for name, state in want.items():
-        if finals.get(name) != state:
-            row.failures.append(f"{name} was {finals.get(name) or 'without samples'} at the end")
-    if outcome == "rig_runs_zenoh_gap" and rec is not None and rec["missed"] + rec["restarts"] == 0:
-        row.failures.append("the recorder counted no gap and no restart")
-    if outcome == "disk_full":
-        row.failures += disk_full_checks(run, fr.warnings)
-    # -- data lost
-    window = (t_inj, t_end + WINDOW_SLACK_S)
+            failures.append(f"heartbeats lost on a full disk: {', '.join(lost)}")
+    for m in motors:
+        held = want.followers == "all" or (want.followers == "others" and m.name != f.target)
+        if held and finals.get(m.name) != want.state:
+            failures.append(f"{m.name} was {finals.get(m.name) or 'without samples'} at the end")
+    no_gap = rec is not None and rec["missed"] + rec["restarts"] == 0
+    if f.outcome == "rig_runs_zenoh_gap" and no_gap:
+        failures.append("the recorder counted no gap and no restart")
+    if f.outcome == "disk_full":
+        failures += disk_full_checks(run, fr.warnings)
+    return want.says.format(target=f.target), failures, finals
+
+
+@dataclass
+class DataLost:
+    """What the receivers of one run missed (see the module docstring): the row's words, the
+    failures (frames lost outside the fault, a bus log short of frames), the counts."""
+
+    text: str
+    failures: list[str]
+    refs_in_fault: int  # reference frames the followers missed
+    refs_outside: int
+    refs_refused: int  # refused by the followers (late or bad), counted
+    refs_not_on_the_bus: tuple[int, int]  # in the fault, outside it
+    samples_lost: int | None  # by the recorder (None: no account)
+    bus_log_frames: int
+    bus_frames: int | None  # the bus's own count (None: no bus.json)
+
+
+def data_lost(
+    fr: FaultRun, motors: list[Follower], rec: dict[str, Any] | None, fault: tuple[float, float]
+) -> DataLost:
+    """The data-lost account of one run whose fault lasted from ``fault[0]`` to ``fault[1]``."""
+    f, run = fr.fault, fr.run
+    window = (fault[0], fault[1] + WINDOW_SLACK_S)
     if (f.target == "leader" and f.restore_s is None) or f.target == "broker":
-        window = (t_inj, math.inf)  # nothing comes back: everything after is the fault's
-    inside = outside = refused = 0
-    for m in alive:
-        i, o = reference_gaps(m, window)
-        inside, outside = inside + i, outside + o
-        if m.stats is not None:
-            refused += sum(m.stats["frames"]["rejected"].values())
+        window = (fault[0], math.inf)  # nothing comes back: everything after is the fault's
+    inside, outside, refused = _references_missed([m for m in motors if m.name != f.target], window)
     bus = load_json(run / "bus.json")
     logged, log_problem = read_bus_log(run / "bus.log")
     bus_frames = bus["bus"]["frames"] if bus else None
@@ -358,38 +399,38 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
         parts.append(f"bus.log {logged} frames, to the fault")
     if bus_frames is not None and f.outcome != "disk_full":
         parts.append(f"bus.log {logged}/{bus_frames - bus['bus']['lost_frames']}")
-    row.data_lost = "; ".join(parts)
+    failures = []
     # outside the fault the bus must have carried every reference, and a follower may miss
     # one only by refusing it (counted: late on an overloaded host, or bad)
     whole_log = f.target != "broker" and f.outcome != "disk_full"
     if wire_out and whole_log:
-        row.failures.append(f"{wire_out} reference frames lost on the bus outside the fault")
+        failures.append(f"{wire_out} reference frames lost on the bus outside the fault")
     if outside > refused:
-        row.failures.append(f"{outside - refused} reference frames lost outside the fault")
+        failures.append(f"{outside - refused} reference frames lost outside the fault")
     if log_problem and f.outcome != "disk_full" and f.target != "broker":
-        row.failures.append(f"bus.log: {log_problem}")
+        failures.append(f"bus.log: {log_problem}")
     if f.target == "broker" and log_problem and "cut" not in log_problem:
-        row.failures.append(f"bus.log: {log_problem}")
+        failures.append(f"bus.log: {log_problem}")
     # the log is a receiver too: a frame lost for every receiver is not in it
     on_wire = None if bus is None else bus_frames - bus["bus"]["lost_frames"]
     if on_wire is not None and logged != on_wire and f.outcome != "disk_full":
-        row.failures.append(f"bus.log has {logged} of the {on_wire} frames received")
-    row.figures = {
-        "hb_period_s": hb,
-        "finals": finals,
-        "refs_missed_in_fault": inside,
-        "refs_missed_outside": outside,
-        "refs_refused": refused,
-        "refs_not_on_the_bus": [wire_in, wire_out],
-        "recorder": None if rec is None else {k: rec[k] for k in ("logged", "missed", "restarts")},
-        "samples_lost": zenoh_lost,
-        "bus_log_frames": logged,
-        "bus_frames": bus_frames,
-        "dead": fr.dead,
-        "warnings": fr.warnings,
-        "events": [(round(t - t_inj, 6), k) for t, k in obs.events],
-    }
-    return row
+        failures.append(f"bus.log has {logged} of the {on_wire} frames received")
+    return DataLost(
+        "; ".join(parts), failures, inside, outside, refused, (wire_in, wire_out), zenoh_lost,
+        logged, bus_frames,
+    )  # fmt: skip
+
+
+def _references_missed(motors: list[Follower], window: tuple[float, float]) -> tuple[int, int, int]:
+    """Reference frames the followers missed inside ``window`` and outside it, and those they
+    refused (late or bad, counted)."""
+    inside = outside = refused = 0
+    for m in motors:
+        i, o = reference_gaps(m, window)
+        inside, outside = inside + i, outside + o
+        if m.stats is not None:
+            refused += sum(m.stats["frames"]["rejected"].values())
+    return inside, outside, refused
 
 
 def samples_lost(run: Path, rec: dict[str, Any] | None) -> int | None:
@@ -438,34 +479,3 @@ def disk_full_checks(run: Path, warnings: list[str]) -> list[str]:
         if bad:
             out.append(bad)
     return out
-
-
-# -- the table ------------------------------------------------------------------------------------
-
-
-def table_markdown(rows: list[Row], hb_s: float) -> str:
-    """The campaign table (markdown): times in ms and heartbeat periods."""
-    lines = [
-        "| fault | detected by | bound | measured | outcome | data lost |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        det = "<br>".join(d.kind for d in r.detections) or "-"
-        bounds = "<br>".join(
-            f"{d.bound_s * 1e3:.0f} ms ({d.bound_s / hb_s:.2f} T)" for d in r.detections
-        )
-        measured = "<br>".join(
-            "not seen"
-            if d.measured_s is None
-            else f"{d.measured_s * 1e3:.0f} ms ({d.measured_s / hb_s:.2f} T)"
-            + (" over" if d.measured_s > d.bound_s else "")
-            for d in r.detections
-        )
-        outcome = ("ok: " if r.ok else "FAILED: ") + r.outcome
-        if r.failures:
-            outcome += " (" + "; ".join(r.failures) + ")"
-        lines.append(
-            f"| {r.title} | {det} | {bounds or '-'} | {measured or '-'} | {outcome} | "
-            f"{r.data_lost} |"
-        )
-    return "\n".join(lines) + "\n"

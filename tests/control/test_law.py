@@ -10,7 +10,6 @@ from canflock.control.kernel import N_MEMORY, law_one
 from canflock.control.law import Law
 from canflock.control.topology import Topology
 
-
 SET_A: dict[str, Controller] = {
     "apf": APF(k=30.0, d=0.45, d1=0.1125),
     "apf_smc": APFSMC(k1=30.0, d=0.45, d1=0.1125, k2=20.0, c=20.0),

@@ -55,9 +55,7 @@ class GatewayOracle:
 
 
 steps = st.lists(
-    st.tuples(
-        st.one_of(st.integers(-3, 5), st.integers(0, MODULUS - 1)), st.floats(-2.0, 2.0)
-    ),
+    st.tuples(st.one_of(st.integers(-3, 5), st.integers(0, MODULUS - 1)), st.floats(-2.0, 2.0)),
     max_size=60,
 )
 

@@ -24,7 +24,8 @@ from canflock.studies.experiments.modes import RunRequest
 from canflock.studies.experiments.plan import Plan, bound_of, delay_q99, load_plan
 from canflock.studies.experiments.point import PointResult
 from canflock.studies.experiments.report import write_report
-from canflock.studies.experiments.run import read_records, run_sweep
+from canflock.studies.experiments.results import RESULTS, read_records
+from canflock.studies.experiments.run import run_sweep
 
 SMALL = """
 name = "small"
@@ -409,7 +410,7 @@ def test_a_torn_last_line_is_ignored_and_repaired(tmp_path: Path) -> None:
     plan = small_plan(tmp_path)
     out = tmp_path / "out"
     run_sweep(plan, out, modes={"virtual": Counting(interrupt_at=2)}, report=False)
-    with (out / er.RESULTS).open("a") as fh:
+    with (out / RESULTS).open("a") as fh:
         fh.write('{"sweep": "abc", "point"')  # a crash in the middle of a write
     counting = Counting()
     run_sweep(plan, out, modes={"virtual": counting}, report=False)
@@ -637,7 +638,7 @@ def test_cli_vcan_without_socketcan_points_to_the_vm(
         f"no SocketCAN vcan0 here: run the sweep in the VM: canflock vcan-vm --rwdir {out} -- "
         f"canflock experiment {path} --out {out}"
     ) in err
-    assert not (out / er.RESULTS).exists()
+    assert not (out / RESULTS).exists()
 
 
 def test_cli_list_and_dry_run(capsys: pytest.CaptureFixture[str]) -> None:

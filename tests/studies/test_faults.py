@@ -120,8 +120,8 @@ class FakeCtx:
         self.rig = SimpleNamespace(network=SimpleNamespace(heartbeat_ms=100.0))
         self.children = [SimpleNamespace(name="leader", node_id=0)]
         self.sup = SimpleNamespace(
-            seen={}, emergencies=[], bus_errors=0, bus=SimpleNamespace(rec=0)
-        )
+            seen={}, emergencies=[], bus_errors=0, bus=SimpleNamespace(tec=0, rec=0)
+        )  # the bus has ErrorCounters (and BrokerControl once a test gives it control())
         self.services = SimpleNamespace(zenoh=None)
         self.run = Path("/nonexistent")
 
@@ -130,7 +130,9 @@ class FakeCtx:
 
 
 def test_the_heartbeat_consumer_declares_loss_after_its_periods_and_sees_the_return() -> None:
-    fault = Fault("f", "f", (Step(1.0, "none"), Step(2.0, "none")), (), "all_recover")
+    fault = Fault(
+        "f", "f", (Step(1.0, "none"), Step(2.0, "none")), (), "all_recover", duration_s=3.0
+    )
     w, ctx = Watch(fault), FakeCtx()
     w.started(ctx)  # type: ignore[arg-type]
     t0 = ctx.t
@@ -158,7 +160,8 @@ def test_the_heartbeat_consumer_declares_loss_after_its_periods_and_sees_the_ret
 
 
 def test_the_bus_monitor_sees_error_frames_and_node_states_once_each() -> None:
-    fault = Fault("f", "f", (Step(0.5, "bus_faults", arg={"error_rate": 0.3}),), (), "all_recover")
+    steps = (Step(0.5, "bus_faults", arg={"error_rate": 0.3}),)
+    fault = Fault("f", "f", steps, (), "all_recover", duration_s=2.0)
     w, ctx = Watch(fault), FakeCtx()
     script = [(0, "error_active")] * 3 + [(5, "error_active"), (9, "error_passive")]
     script += [(20, "bus_off"), (20, "bus_off"), (21, "error_active")]

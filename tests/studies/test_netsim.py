@@ -40,8 +40,7 @@ from canflock.studies.experiments.virtual import (
     simulate_virtual,
     with_seed,
 )
-
-from .test_nodes_lockstep import Rig4
+from tests.nodes.test_nodes_lockstep import Rig4
 
 FLOCK = "topology.follower_coupling=0.5"
 
