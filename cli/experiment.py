@@ -6,7 +6,6 @@ import argparse
 import signal
 import sys
 from pathlib import Path
-from types import FrameType
 
 DESCRIPTION = """\
 Run every point of a sweep file (a base scenario and the axes to vary: delay, jitter, loss,
@@ -123,6 +122,7 @@ def _report(out: Path) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.cli.common import UsageError, check_output_dir, progress_bar
+    from canflock.nodes.stop import Stop
     from canflock.rig.sweep import SweepError
     from canflock.studies.experiments.modes import NO_VCAN, ModeUnavailable
     from canflock.studies.experiments.plan import load_plan
@@ -161,18 +161,13 @@ def _run(args: argparse.Namespace) -> int:
     todo = sum(1 for p, m, r in runs if (p.id, m, r) not in done)
     if done:
         print(f"canflock experiment: resuming: {len(runs) - todo} of {len(runs)} runs done")
-    stopping = {"flag": False}
-    old = signal.getsignal(signal.SIGINT)
 
-    def on_sigint(signum: int, _frame: FrameType | None) -> None:
-        if stopping["flag"]:
-            raise KeyboardInterrupt
-        stopping["flag"] = True
+    def notice() -> None:
         print("\ncanflock experiment: stopping after this run (Ctrl-C again: now)", file=sys.stderr)
 
-    signal.signal(signal.SIGINT, on_sigint)
+    stop = Stop((signal.SIGINT,), escalate=True, notice=notice)
     try:
-        with progress_bar(todo, sweep.name) as advance:
+        with stop.installed(), progress_bar(todo, sweep.name) as advance:
             outcome = run_sweep(
                 plan,
                 out,
@@ -180,15 +175,13 @@ def _run(args: argparse.Namespace) -> int:
                 fresh=args.fresh,
                 rrd=True if args.rrd else None,
                 progress=advance,  # type: ignore[arg-type]
-                stop=lambda: stopping["flag"],
+                stop=stop,
             )
     except ModeUnavailable as exc:
         text = str(exc)
         if text == NO_VCAN:
             text = text.replace("SWEEP", args.sweep).replace("OUT", str(out))
         raise UsageError(text) from None
-    finally:
-        signal.signal(signal.SIGINT, old)
     return _summary(out, outcome)
 
 
