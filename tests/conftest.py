@@ -5,6 +5,8 @@ is none they are deselected, not skipped, and the summary says how to run them (
 ``./dev test-vcan``). Tests marked ``viewer`` need a live rerun viewer, which needs a Vulkan
 adapter (``canflock.recording.vulkan``, the same look the snapshot takes): where there is
 none they are deselected too, and the summary says how to get one (mesa-vulkan-drivers).
+Tests marked ``netns`` (root, network namespaces: the multi-host rig) run only when asked
+for, with ``-m netns`` (``./dev test-host``, which CI runs).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ _WHY = {
     "vcan": "real-vcan tests deselected: no SocketCAN vcan0 here; they run in the VM with "
     "`./dev test-vcan`",
     "viewer": f"rerun viewer tests deselected: no Vulkan adapter here ({vulkan.HINT})",
+    "netns": "multi-host tests deselected: they need root and network namespaces; "
+    "`./dev test-host` runs them",
 }
 
 
@@ -40,6 +44,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         _deselect(config, items, "vcan")
     if not vulkan.available():
         _deselect(config, items, "viewer")
+    if "netns" not in (config.getoption("markexpr") or ""):  # only when asked for (-m netns)
+        _deselect(config, items, "netns")
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:

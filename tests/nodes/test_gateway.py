@@ -240,10 +240,13 @@ def test_frames_cross_segments_both_ways_with_no_echo(net: Net) -> None:
         assert sorted(map(key, local_a)) == sorted(map(key, sent_a)) or all(
             m.dlc == 0 for m in local_a if m.is_remote_frame
         )
-        assert [key(m) for m in got_b] == [key(m) for m in local_a]
-        # the payloads carry the frames' receive times on segment a
+        # every one of them (segment b arbitrates again what gateway b queued: a frame that
+        # waited behind another may win on b)
+        assert sorted(map(key, got_b)) == sorted(map(key, local_a))
+        # the payloads carry the frames in a's order with their receive times on segment a
         frames_a = [f for b in seen_a for f in b.frames]
         assert [f.timestamp for f in frames_a] == [m.timestamp for m in local_a]
+        assert [f.arbitration_id for f in frames_a] == [m.arbitration_id for m in local_a]
         assert [b.seq for b in seen_a] == list(range(len(seen_a)))
         sent_b = [can.Message(arbitration_id=0x200 + k, data=b"b", is_extended_id=False)
                   for k in range(5)]  # fmt: skip

@@ -61,7 +61,8 @@ def test_a_running_rig_listens_on_loopback_and_private_unix_sockets_only(tmp_pat
     env = {**os.environ, "CANFLOCK_RUN_DIR": str(run_dir)}
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [*CLI, "demo", "--duration", "4", "--out", str(out)],
+        [*CLI, "demo", "--duration", "2", "--motors", "1", "--set", "rates.control_hz=250",
+         "--set", "network.extrapolate_s=0.5", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
     )  # fmt: skip
     try:

@@ -38,7 +38,7 @@ from canflock.protocol.codec import codec
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.netns]
 
 PORT = 7447  # each namespace has its own port space
 CLI = [sys.executable, "-m", "canflock.cli"]

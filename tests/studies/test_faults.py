@@ -220,9 +220,11 @@ def test_the_campaign_covers_every_node_and_fault_kind() -> None:
 
 
 def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str], Any]:
+    """``canflock faults --only ...`` at 250 Hz (the campaign's detections and outcomes do not
+    depend on the rate; the whole campaign at its own rate runs in CI)."""
     args = [a for name in only for a in ("--only", name)]
     done = subprocess.run(
-        [*CLI, "faults", *args, "--out", str(out)],
+        [*CLI, "faults", *args, "--rate", "250", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=600,
@@ -234,10 +236,9 @@ def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str],
 
 @pytest.mark.slow
 def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
-    """A frozen leader, a loss burst and (as root) a full disk, each on the real rig."""
+    """A frozen leader and a loss burst, each on the real rig (a full disk, kill -9 of every
+    node and the rest: the whole campaign, which CI runs)."""
     faults = ["leader-return", "loss-burst"]
-    if os.geteuid() == 0:
-        faults.append("disk-full")
     done, rows = run_faults(tmp_path, *faults)
     assert done.returncode == 0, done.stderr[-3000:]
     by = {r["fault"]: r for r in rows}
@@ -252,10 +253,6 @@ def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
     assert lb["refs_missed_in_fault"] > 0 and lb["refs_missed_outside"] == 0
     assert lb["samples_lost"] == 0  # zenoh is not on the bus: the recording lost nothing
     assert "| fault | detected by |" in (tmp_path / "faults.md").read_text()
-    if "disk-full" in by:
-        df = by["disk-full"]["figures"]
-        assert any("full" in w for w in df["warnings"])
-        assert not (tmp_path / "disk-full" / "ballast").exists()
 
 
 def test_faults_cli_usage(tmp_path: Path) -> None:
