@@ -151,8 +151,8 @@ def _print_summary(console: object, result: object) -> None:
     if m:
         d, lk = m["demo"], m["lockstep"]
         console.print(
-            f"J ({d['sync_reading']}, {d['horizon_s']:.2f} s): demo {d['J']:.5f}, lockstep "
-            f"{lk['J']:.5f}, ratio {m['J_ratio']:.3f}"
+            f"J ({d['sync_reading']}, {d['horizon_s']:.2f} s): demo {_num(d['J'], '.5f')}, "
+            f"lockstep {_num(lk['J'], '.5f')}, ratio {_num(m['J_ratio'], '.3f')}"
         )
     table = Table(title="per node")
     for col in (
@@ -202,3 +202,8 @@ def _print_summary(console: object, result: object) -> None:
     extra = "".join(f", {shown[f]}" for f in shown if (result.run / f).exists())
     console.print(f"run folder: {result.run} (bus.log, nodes/, summary.json{extra})")
     print("", file=sys.stderr)
+
+
+def _num(x: float | None, spec: str) -> str:
+    """x formatted, or n/a (J has no sync error to sum for a single follower in reading stop)."""
+    return "n/a" if x is None else format(x, spec)

@@ -23,8 +23,7 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from canflock.control.errors import ParamError, require_nonnegative, require_positive
-from canflock.control.kernel import (
+from canflock.control.codes import (
     CODE_APF,
     CODE_APF_SMC,
     CODE_OPEN_LOOP,
@@ -32,8 +31,8 @@ from canflock.control.kernel import (
     N_MEMORY,
     N_PARAMS,
     P_UMAX,
-    law_all,
 )
+from canflock.control.errors import ParamError, require_nonnegative, require_positive
 from canflock.control.plants import STRICT_DATA
 from canflock.control.topology import complete, star
 
@@ -301,6 +300,8 @@ def outputs(
 
     theta, omega: (n+1,) with the leader reference at index 0; A: the scenario's adjacency.
     """
+    from canflock.control.kernel import law_all  # numba: only where a law is computed here
+
     n = theta.shape[0] - 1
     mem = np.zeros((n, N_MEMORY)) if z is None else z
     u = np.zeros(n)

@@ -33,18 +33,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-PLANT_REDUCED = 0
-PLANT_ELECTRICAL = 1
-
-N_PARAMS = 12  # length of every packed controller parameter vector
-N_MEMORY = 2  # controller memory per follower (PID: integral of e1)
-
-CODE_OPEN_LOOP = 0
-CODE_APF = 1
-CODE_APF_SMC = 2
-CODE_PID = 3  # master-slave PID and both coupling schemes (they differ by gains and graph)
-P_UMAX = 0  # packed layout: p[0] = u_max (inf = no limit), then per kind
-
+from canflock.control.codes import (  # compiled in as constants: see codes.py
+    CODE_APF,
+    CODE_APF_SMC,
+    CODE_OPEN_LOOP,
+    N_MEMORY,
+    P_UMAX,
+    PLANT_REDUCED,
+)
 
 # --- plants (eq. 10, 11) ---------------------------------------------------------------------
 

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from canflock.control.codes import N_MEMORY
 from canflock.control.controllers import Controller
-from canflock.control.kernel import N_MEMORY, law_one
+from canflock.control.kernel import law_one
 
 
 class Law:

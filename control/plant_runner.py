@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from canflock.control.kernel import PLANT_REDUCED, plant_advance
+from canflock.control.codes import PLANT_REDUCED
+from canflock.control.kernel import plant_advance
 from canflock.control.load import disturbance
 from canflock.control.plants import steady_current
 from canflock.control.scenario import Scenario

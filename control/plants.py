@@ -38,8 +38,8 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
+from canflock.control.codes import PLANT_ELECTRICAL, PLANT_REDUCED
 from canflock.control.errors import ParamError, require_finite, require_positive
-from canflock.control.kernel import PLANT_ELECTRICAL, PLANT_REDUCED
 
 BForm = Literal["paper", "km"]
 PlantKind = Literal["reduced", "electrical"]

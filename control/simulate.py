@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from canflock.control.kernel import N_PARAMS, run_batch
+from canflock.control.codes import N_PARAMS
+from canflock.control.kernel import run_batch
 from canflock.control.load import disturbance
 from canflock.control.metrics import Summary, summarize
 from canflock.control.plants import steady_current
@@ -239,7 +240,8 @@ def compile_kernels(scenario: Scenario) -> None:
     """Compile (or load from numba's cache) every kernel a run of ``scenario`` uses: the
     batch simulator, the plant step of a follower and the one-follower control law. For a
     cache warmed ahead of time, e.g. for a VM whose CPU differs from this one."""
-    from canflock.control.kernel import N_MEMORY, law_one
+    from canflock.control.codes import N_MEMORY
+    from canflock.control.kernel import law_one
     from canflock.control.plant_runner import PlantRunner
 
     s = scenario

@@ -113,21 +113,3 @@ def summarize_run(run: Path, rig: Rig, dead: dict[str, str], duration_s: float) 
     }
     out["bus"] = bus["bus"] if bus else None
     return out
-
-
-def format_summary(summary: dict[str, Any]) -> list[str]:
-    """The summary as lines of text (the supervisor prints them as a table)."""
-    lines = []
-    m = summary.get("metrics")
-    if m:
-        d, lk = m["demo"], m["lockstep"]
-        lines.append(
-            f"J ({d['sync_reading']}, {d['horizon_s']:.2f} s): demo {d['J']:.5f}, lockstep "
-            f"{lk['J']:.5f} (ratio {m['J_ratio']:.3f}); all followers in 0.01 rad after "
-            f"{_s(d['t_track_all_s']['0.01'])} (lockstep {_s(lk['t_track_all_s']['0.01'])})"
-        )
-    return lines
-
-
-def _s(x: float | None) -> str:
-    return "never" if x is None else f"{x:.3f} s"

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from canflock.control.codes import N_MEMORY
 from canflock.control.controllers import APF, APFSMC, CONTROLLERS, Controller, outputs
-from canflock.control.kernel import N_MEMORY, law_one
+from canflock.control.kernel import law_one
 from canflock.control.law import Law
 from canflock.control.topology import Topology
 

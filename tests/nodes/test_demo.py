@@ -83,6 +83,10 @@ def converged(out: Path) -> dict[str, float]:
     }
 
 
+#: the tests of the one normal run: on one worker, so that the run is made once
+NORMAL_RUN = pytest.mark.xdist_group("demo-normal-run")
+
+
 @pytest.fixture(scope="module")
 def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int, str]]:
     """Experiment 2 with set A (reading b1), 4 followers, 4 s, with the bridge and recorder."""
@@ -91,6 +95,7 @@ def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path,
     yield out, code, text
 
 
+@NORMAL_RUN
 def test_followers_converge_and_nobody_dies(normal_run: tuple[Path, int, str]) -> None:
     out, code, text = normal_run
     assert code == 0, text
@@ -107,6 +112,7 @@ def test_followers_converge_and_nobody_dies(normal_run: tuple[Path, int, str]) -
     assert "J (stop" in text and "per node" in text
 
 
+@NORMAL_RUN
 def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
     normal_run: tuple[Path, int, str],
 ) -> None:
@@ -146,6 +152,7 @@ def _bus_angles(log: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.array(t), np.array(a)) for t, a in found]
 
 
+@NORMAL_RUN
 def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     normal_run: tuple[Path, int, str],
 ) -> None:

@@ -38,6 +38,9 @@ from canflock.rig.rig import Rig
 from canflock.sim_bus.virtual_time import VirtualSegment
 from tests.fuzzing import garbage
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_fuzz_payloads")
+
 any_floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 # --- zpayload ------------------------------------------------------------------------------------

@@ -107,7 +107,16 @@ class Nodes:
         self.logs = tmp / "logs"
         self.logs.mkdir()
         self.broker = self._start("broker", "bus", "serve", "sv", "--scenario", "set-a", "--quiet")
-        common = ("set-a", "--bus", self.bus, "--out", str(self.out))
+        # a quarter of the demo's rate: these tests are about starting and stopping
+        common = (
+            "set-a",
+            "--set",
+            "rates.control_hz=250",
+            "--bus",
+            self.bus,
+            "--out",
+            str(self.out),
+        )
         self.nodes = {"leader": self._start("leader", "leader", *common)}
         for i in motors:
             self.nodes[f"motor-{i}"] = self._start(f"motor-{i}", "motor", "--id", str(i), *common)
@@ -181,7 +190,7 @@ def test_supervise_starts_the_rig_runs_it_and_stops_it(nodes: Nodes) -> None:
 
 @pytest.mark.parametrize("nodes", [(1, 2, 4)], indirect=True)
 def test_a_missing_motor_is_named_and_the_others_are_stopped(nodes: Nodes) -> None:
-    code, text = finish(nodes.supervise("--duration", "2", "--start-timeout", "15"))
+    code, text = finish(nodes.supervise("--duration", "2", "--start-timeout", "6"))
     assert code == 1, text
     missed = next(line for line in text.splitlines() if "missed the start" in line)
     assert "motor-3" in missed

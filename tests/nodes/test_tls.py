@@ -33,6 +33,9 @@ from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
 from tests.nodes.test_listening import TCP_LISTEN, _address, _socket_inodes, _tree
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_tls")
+
 CLI = [sys.executable, "-m", "canflock.cli"]
 FOLLOWERS = (1, 2)
 RIG = "tls"

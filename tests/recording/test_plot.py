@@ -16,6 +16,9 @@ from canflock.recording import layout, plot
 from canflock.recording.read import Recording, read
 from tests.recording import rig
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_plot")
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

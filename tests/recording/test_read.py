@@ -24,6 +24,9 @@ from canflock.recording.read import (
 )
 from tests.recording import rig
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_read")
+
 ROOT = Path(__file__).resolve().parents[2]
 TICKS = 120
 

@@ -18,6 +18,9 @@ from canflock.recording import snapshot as snap
 from canflock.recording import vulkan
 from tests.recording import rig
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_snapshot")
+
 
 @pytest.fixture(scope="module")
 def rrd(tmp_path_factory: pytest.TempPathFactory) -> Path:

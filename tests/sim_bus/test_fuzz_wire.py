@@ -35,6 +35,9 @@ from canflock.sim_bus.client import SimBus
 from canflock.sim_bus.config import BusConfig
 from tests.fuzzing import garbage, mutations
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_fuzz_wire")
+
 DEADLINE_S = 20.0  # generous: a loaded 2-core machine; a hang fails, slowness does not
 CLI = [sys.executable, "-m", "canflock.cli"]
 GOOD_TX, GOOD_RX = "good-sender-0", "good-receiver-0"  # names no fuzzed request will hit

@@ -19,6 +19,7 @@ from canflock.cli.main import main
 from canflock.rig.sweep import SweepError, shipped_names, toml_literal
 from canflock.sim_bus.config import Delay
 from canflock.studies.experiments import modes as em
+from canflock.studies.experiments import report as report_module
 from canflock.studies.experiments import run as er
 from canflock.studies.experiments.modes import RunRequest
 from canflock.studies.experiments.plan import Plan, bound_of, delay_q99, load_plan
@@ -45,6 +46,22 @@ values = [0.0, 0.002]
 kind = "loss"
 values = [0.0, 0.1]
 """
+
+
+#: the tests that look at the plots; the others check tables and text and skip drawing them
+#: (about a second a PNG)
+DRAWS_PLOTS = {
+    "test_report_is_recreated_from_results_jsonl",
+    "test_several_modes_are_compared_per_point",
+}
+
+
+@pytest.fixture(autouse=True)
+def _plots_only_where_looked_at(
+    request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if request.node.originalname not in DRAWS_PLOTS:
+        monkeypatch.setattr(report_module, "write_plots", lambda out, plan, records: [])
 
 
 def sweep_file(tmp_path: Path, text: str = SMALL, name: str = "sweep.toml") -> Path:

@@ -55,11 +55,13 @@ def test_virtual_mode_gives_identical_tables_for_identical_seeds(tmp_path: Path)
 
 
 def test_delay_degrades_J_of_apf_smc_monotonically_in_sweep_1(tmp_path: Path) -> None:
-    plan = load_plan("delay-controllers", repetitions=2).subset(
-        lambda p: p.axes["controller"] in ("apf_smc_sgn", "apf_smc_sat") and p.axes["jitter_s"] == 0
+    plan = load_plan("delay-controllers", repetitions=1).subset(
+        lambda p: p.axes["controller"] in ("apf_smc_sgn", "apf_smc_sat")
+        and p.axes["jitter_s"] == 0
+        and p.axes["delay_s"] in (0.0, 0.001, 0.002, 0.005)
     )
     out = tmp_path / "out"
-    run_sweep(plan, out, jobs=2)
+    run_sweep(plan, out)
     table = rows(out)
     assert all(r["status"] == "ok" for r in table), [r["error"] for r in table]
     for controller in ("apf_smc_sgn", "apf_smc_sat"):

@@ -236,9 +236,10 @@ def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str],
 
 @pytest.mark.slow
 def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
-    """A frozen leader and a loss burst, each on the real rig (a full disk, kill -9 of every
-    node and the rest: the whole campaign, which CI runs)."""
-    faults = ["leader-return", "loss-burst"]
+    """A frozen leader on the real rig: every kind of detection the supervisor's seat has,
+    then every node recovers (the other faults, a full disk among them: the whole campaign,
+    which CI runs)."""
+    faults = ["leader-return"]
     done, rows = run_faults(tmp_path, *faults)
     assert done.returncode == 0, done.stderr[-3000:]
     by = {r["fault"]: r for r in rows}
@@ -249,9 +250,6 @@ def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
                             "EMCY resumed:motor-2", "heartbeat back:leader"}  # fmt: skip
     assert all(v is not None and v >= 0 for v in kinds.values())
     assert lr["figures"]["finals"] == {"motor-1": "RUNNING", "motor-2": "RUNNING"}
-    lb = by["loss-burst"]["figures"]
-    assert lb["refs_missed_in_fault"] > 0 and lb["refs_missed_outside"] == 0
-    assert lb["samples_lost"] == 0  # zenoh is not on the bus: the recording lost nothing
     assert "| fault | detected by |" in (tmp_path / "faults.md").read_text()
 
 

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_reproduce")
+
 PAPER_FIGS = (
     "fig08_M1_apf_smc",
     "fig09_M1_apf",

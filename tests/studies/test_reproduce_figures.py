@@ -21,6 +21,9 @@ from canflock.studies.reproduce import design
 from canflock.studies.reproduce import figures as rf
 from canflock.studies.reproduce import runs as rp
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_reproduce_figures")
+
 #: the figure count the CLI's progress bar expects (canflock.cli.reproduce)
 CLI_FIGURES = 3 * (2 * 4 + 4 * 5) + 5
 

@@ -21,6 +21,9 @@ from canflock.studies.reproduce import report as rr
 from canflock.studies.reproduce import runs as rp
 from canflock.studies.reproduce.recording import record_trajectory, sample_indices
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_reproduce_recording")
+
 RATE_HZ = 100.0
 
 

@@ -16,6 +16,9 @@ from canflock.studies.reproduce import findings as fd
 from canflock.studies.reproduce import report as rr
 from canflock.studies.reproduce import runs as rp
 
+# one worker runs this module: its module-scoped fixtures are made once
+pytestmark = pytest.mark.xdist_group("test_reproduce_report")
+
 PACKAGE = Path(rp.__file__).parent
 SECTIONS = (
     "# canflock reproduction of the paper's simulation section",
