@@ -9,10 +9,12 @@ import json
 import math
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -24,17 +26,18 @@ from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
+from tests.nodes.sockets import LOOPBACK, _tree, open_sockets
 
 CLI = [sys.executable, "-m", "canflock.cli"]
 
 
-def start_demo(out: Path, *args: str) -> subprocess.Popen[str]:
+def start_demo(out: Path, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [*CLI, "demo", *args, "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=os.environ.copy(),
+        env=env or os.environ.copy(),
     )
 
 
@@ -87,17 +90,42 @@ def converged(out: Path) -> dict[str, float]:
 NORMAL_RUN = pytest.mark.xdist_group("demo-normal-run")
 
 
+@dataclass
+class NormalRun:
+    """The one run of the rig as users run it, and what was seen while it ran."""
+
+    out: Path
+    code: int
+    text: str
+    run_dir: Path  # the simulated bus's run directory
+    listening: list[tuple[str, str]]  # (protocol, address) of the rig's network sockets
+    unix: list[str]  # the rig's listening Unix sockets
+
+
 @pytest.fixture(scope="module")
-def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int, str]]:
-    """Experiment 2 with set A (reading b1), 4 followers, 4 s, with the bridge and recorder."""
+def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[NormalRun]:
+    """Experiment 2 with set A (reading b1), 4 followers, with the bridge and the recorder:
+    started for 60 s, its sockets read from /proc while it runs, and stopped after a few
+    seconds by SIGINT, as Ctrl-C stops it."""
     out = tmp_path_factory.mktemp("demo")
-    code, text = finish(start_demo(out, "set-a", "--duration", "4", *RIG))
-    yield out, code, text
+    run_dir = tmp_path_factory.mktemp("sockets")
+    env = {**os.environ, "CANFLOCK_RUN_DIR": str(run_dir)}
+    proc = start_demo(out, "set-a", "--duration", "60", *RIG, env=env)
+    try:
+        pids = wait_started(out, proc)
+        listening, unix = open_sockets(
+            _tree(proc.pid) | {v for v in pids.values() if isinstance(v, int)}
+        )
+        time.sleep(4.0)  # the run: any length does; it converges within a second
+    finally:
+        proc.send_signal(signal.SIGINT)
+    code, text = finish(proc)
+    yield NormalRun(out, code, text, run_dir, listening, unix)
 
 
 @NORMAL_RUN
-def test_followers_converge_and_nobody_dies(normal_run: tuple[Path, int, str]) -> None:
-    out, code, text = normal_run
+def test_followers_converge_and_nobody_dies(normal_run: NormalRun) -> None:
+    out, code, text = normal_run.out, normal_run.code, normal_run.text
     assert code == 0, text
     s = json.loads((out / "summary.json").read_text())
     assert s["dead"] == {} and s["missed_start"] == []
@@ -114,9 +142,9 @@ def test_followers_converge_and_nobody_dies(normal_run: tuple[Path, int, str]) -
 
 @NORMAL_RUN
 def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
-    normal_run: tuple[Path, int, str],
+    normal_run: NormalRun,
 ) -> None:
-    out, _, _ = normal_run
+    out = normal_run.out
     frames = list(can.LogReader(out / "bus.log"))
     s = json.loads((out / "summary.json").read_text())
     refs = [f for f in frames if f.arbitration_id == ids.REFERENCE_ID]
@@ -154,7 +182,7 @@ def _bus_angles(log: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 @NORMAL_RUN
 def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
-    normal_run: tuple[Path, int, str],
+    normal_run: NormalRun,
 ) -> None:
     """demo.rrd (bridge -> zenoh -> recorder, three processes) against bus.log (the broker).
 
@@ -163,7 +191,7 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     periods before the tick, within the frame quantization; E = (A o D) 1 for the scenario's
     star topology (eq. 5-6).
     """
-    out, code, text = normal_run
+    out, code, text = normal_run.out, normal_run.code, normal_run.text
     assert code == 0, text
     rig = sf.load_rig(str(out / "scenario.toml"))
     n = rig.scenario.n
@@ -206,7 +234,7 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
 
 def test_a_killed_follower_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
     # the CAN rig alone (no zenoh services): a shared 2-core host keeps its real time
-    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", *RIG)
+    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", "--motors", "3", *RIG)
     pids = wait_started(tmp_path, proc)
     time.sleep(1.0)
     os.kill(pids["motor-2"], signal.SIGKILL)
@@ -215,7 +243,7 @@ def test_a_killed_follower_is_reported_and_the_others_go_on(tmp_path: Path) -> N
     assert "motor-2 died" in text
     s = json.loads((tmp_path / "summary.json").read_text())
     assert "motor-2" in s["dead"]
-    for name in ("motor-1", "motor-3", "motor-4"):
+    for name in ("motor-1", "motor-3"):
         st = s["nodes"][name]
         assert st is not None and st["final_status"] in ("RUNNING", "EXTRAPOLATING")
         assert st["safe_stops"] == 0
@@ -282,18 +310,32 @@ def _u_samples(run: Path) -> list[float]:
     return out
 
 
-def test_sigint_stops_the_rig_cleanly_with_a_summary(tmp_path: Path) -> None:
-    proc = start_demo(tmp_path, "set-a", "--duration", "60", "--motors", "2", *RIG)
-    wait_started(tmp_path, proc)
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    code, text = finish(proc)
+@NORMAL_RUN
+def test_sigint_stops_the_rig_cleanly_with_a_summary(normal_run: NormalRun) -> None:
+    out, code, text = normal_run.out, normal_run.code, normal_run.text
     assert code == 0, text
-    s = json.loads((tmp_path / "summary.json").read_text())
+    s = json.loads((out / "summary.json").read_text())
     assert s["dead"] == {} and s["duration_s"] < 60  # stopped by the signal, not the duration
-    assert all(s["nodes"][f"motor-{i}"] is not None for i in range(1, 3))
-    assert (tmp_path / "demo.rrd").stat().st_size > 0 and (tmp_path / "demo.png").exists()
-    assert (tmp_path / "bus.log").stat().st_size > 0
+    assert all(s["nodes"][f"motor-{i}"] is not None for i in range(1, 5))
+    assert (out / "bus.log").stat().st_size > 0
+    assert (out / "demo.rrd").stat().st_size > 0 and (out / "demo.png").exists()
+
+
+@NORMAL_RUN
+def test_a_running_rig_listens_on_loopback_and_private_unix_sockets_only(
+    normal_run: NormalRun,
+) -> None:
+    """Nothing listens beyond loopback: the sockets of the running rig (zenoh router, broker,
+    bridge, recorder, leader and motors), read from /proc while it ran."""
+    assert normal_run.listening, "the zenoh router should listen (on loopback)"
+    assert all(addr in LOOPBACK for _, addr in normal_run.listening), normal_run.listening
+    assert normal_run.unix, "the bus broker should listen on its Unix socket"
+    for path in normal_run.unix:
+        if path.startswith("@"):
+            continue  # abstract sockets of libraries (none expected; they are not files)
+        assert Path(path).is_relative_to(normal_run.run_dir), path
+    mode = stat.S_IMODE(normal_run.run_dir.stat().st_mode)
+    assert mode & 0o077 == 0, oct(mode)  # the run directory is the owner's alone
 
 
 def test_a_wrong_scenario_starts_nothing(tmp_path: Path) -> None:

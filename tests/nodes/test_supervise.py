@@ -17,10 +17,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import tomli_w
 
+from canflock.cli.main import main
 from canflock.nodes.supervise import SuperviseConfig, supervise
 from canflock.protocol import ids
 from canflock.protocol.ids import MotorStatus
+from canflock.rig import scenario_file
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
 
@@ -99,24 +102,22 @@ def test_lockstep_a_missing_follower_misses_the_start(rig4: Rig4) -> None:
 class Nodes:
     """A broker, the leader and some motors of set-a as processes, as containers run them."""
 
-    def __init__(self, tmp: Path, motors: tuple[int, ...] = (1, 2, 3, 4)) -> None:
+    def __init__(self, tmp: Path, motors: tuple[int, ...] = (1, 2)) -> None:
         self.tmp = tmp
         self.env = {**os.environ, "CANFLOCK_RUN_DIR": str(tmp / "run")}
         self.bus = "simbus:sv"
         self.out = tmp / "nodes"
         self.logs = tmp / "logs"
         self.logs.mkdir()
-        self.broker = self._start("broker", "bus", "serve", "sv", "--scenario", "set-a", "--quiet")
-        # a quarter of the demo's rate: these tests are about starting and stopping
-        common = (
-            "set-a",
-            "--set",
-            "rates.control_hz=250",
-            "--bus",
-            self.bus,
-            "--out",
-            str(self.out),
-        )
+        # set-a with 2 followers at a quarter of the demo's rate: these tests are about
+        # starting, watching and stopping a rig, not its real time
+        _, data = scenario_file.load_raw("set-a")
+        data = scenario_file.apply_overrides(data, ["rates.control_hz=250"])
+        self.scenario = tmp / "rig.toml"
+        self.scenario.write_text(tomli_w.dumps(scenario_file.scale_followers(data, 2)))
+        scen = str(self.scenario)
+        self.broker = self._start("broker", "bus", "serve", "sv", "--scenario", scen, "--quiet")
+        common = (scen, "--bus", self.bus, "--out", str(self.out))
         self.nodes = {"leader": self._start("leader", "leader", *common)}
         for i in motors:
             self.nodes[f"motor-{i}"] = self._start(f"motor-{i}", "motor", "--id", str(i), *common)
@@ -129,7 +130,7 @@ class Nodes:
 
     def supervise(self, *argv: str) -> subprocess.Popen[str]:
         return subprocess.Popen(
-            [*CLI, "supervise", "set-a", "--bus", self.bus, *argv],
+            [*CLI, "supervise", str(self.scenario), "--bus", self.bus, *argv],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -164,7 +165,7 @@ class Nodes:
 
 @pytest.fixture
 def nodes(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Nodes]:
-    n = Nodes(tmp_path, getattr(request, "param", (1, 2, 3, 4)))  # the motors that run
+    n = Nodes(tmp_path, getattr(request, "param", (1, 2)))  # the motors that run
     yield n
     n.close()
 
@@ -177,23 +178,23 @@ def finish(proc: subprocess.Popen[str], timeout: float = 180.0) -> tuple[int, st
 def test_supervise_starts_the_rig_runs_it_and_stops_it(nodes: Nodes) -> None:
     code, text = finish(nodes.supervise("--duration", "2"))
     assert code == 0, text
-    assert "all 5 nodes up" in text and "START" in text and "STOP sent: ok" in text
+    assert "all 3 nodes up" in text and "START" in text and "STOP sent: ok" in text
     codes = nodes.exit_codes()  # STOP ended every node: none needs a signal
     assert codes == dict.fromkeys(nodes.nodes, 0), {n: nodes.log(n) for n in nodes.nodes}
     leader = json.loads((nodes.out / "leader.json").read_text())
     assert leader["t0"] is not None and leader["frames_sent"] > 100
-    for i in range(1, 5):
+    for i in (1, 2):
         st = json.loads((nodes.out / f"motor-{i}.json").read_text())
         assert st["frames"]["received"] > 100  # it ran on the reference
         assert st["final_status"] in ("RUNNING", "EXTRAPOLATING", "SAFE_STOP")
 
 
-@pytest.mark.parametrize("nodes", [(1, 2, 4)], indirect=True)
+@pytest.mark.parametrize("nodes", [(1,)], indirect=True)
 def test_a_missing_motor_is_named_and_the_others_are_stopped(nodes: Nodes) -> None:
     code, text = finish(nodes.supervise("--duration", "2", "--start-timeout", "6"))
     assert code == 1, text
     missed = next(line for line in text.splitlines() if "missed the start" in line)
-    assert "motor-3" in missed
+    assert "motor-2" in missed
     assert "START" not in text
     codes = nodes.exit_codes()  # the nodes that were up got STOP and ended by themselves
     assert codes == dict.fromkeys(nodes.nodes, 0), {n: nodes.log(n) for n in nodes.nodes}
@@ -215,7 +216,9 @@ def test_sigterm_ends_the_run_with_stop_and_exit_0(nodes: Nodes) -> None:
     assert nodes.exit_codes() == dict.fromkeys(nodes.nodes, 0)
 
 
-def test_a_bad_scenario_or_option_is_exit_2(tmp_path: Path) -> None:
+def test_a_bad_scenario_or_option_is_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('extends = "set-a"\n[network]\nheartbeat_ms = 1.0\n')
     cases = [
@@ -224,9 +227,7 @@ def test_a_bad_scenario_or_option_is_exit_2(tmp_path: Path) -> None:
         (["set-a", "--bus", "nosuch:x"], "nosuch"),
         (["set-a", "--wait-for", "recorder"], "--zenoh"),
     ]
-    for argv, why in cases:
-        done = subprocess.run(
-            [*CLI, "supervise", *argv], capture_output=True, text=True, timeout=60, check=False
-        )
-        assert done.returncode == 2, (argv, done.stderr)
-        assert why in done.stderr, (argv, done.stderr)
+    for argv, why in cases:  # in-process: they stop before a bus or zenoh is opened
+        assert main(["supervise", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert why in err, (argv, err)

@@ -31,7 +31,7 @@ import zenoh
 from canflock.nodes.zsession import ZenohSetupError, free_port, loopback, open_session
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
-from tests.nodes.test_listening import TCP_LISTEN, _address, _socket_inodes, _tree
+from tests.nodes.sockets import TCP_LISTEN, _address, _socket_inodes, _tree
 
 # one worker runs this module: its module-scoped fixtures are made once
 pytestmark = pytest.mark.xdist_group("test_tls")

@@ -1,7 +1,10 @@
-"""``canflock vcan`` as a real process on this machine, and its exit codes in-process."""
+"""``canflock vcan`` on this machine (its help as a real process, the rest in-process), and its
+exit codes with a faked host."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -23,6 +26,18 @@ TEST_IF = "cfltest0"  # never vcan0: a developer's own interface stays untouched
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
+    """``canflock ARGS`` in this process (as its own process: ``run_process``), its exit code
+    and output; argparse's own usage errors included."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(["canflock", *args], code, out.getvalue(), err.getvalue())
+
+
+def run_process(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [*CANFLOCK, *args], check=False, capture_output=True, text=True, timeout=60
     )
@@ -85,7 +100,7 @@ def test_bad_name_exits_2() -> None:
 
 
 def test_help_and_usage() -> None:
-    out = run("vcan", "--help")
+    out = run_process("vcan", "--help")  # the command as users run it
     assert out.returncode == 0
     for word in ("up", "down", "status", "root", "simbus:", "vcan-vm"):
         assert word in out.stdout
