@@ -16,8 +16,6 @@ from typing import Any
 import can
 import numpy as np
 
-from canflock.control.law import Law
-from canflock.control.plant_runner import PlantRunner
 from canflock.control.plants import PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
@@ -61,7 +59,10 @@ class LeaderNode(NodeBase):
         self.frames = 0
         self.reference = rig.scenario.reference
         self.motor = rig.leader.kind == "motor"
-        if self.motor:
+        if self.motor:  # the compiled law and plant (numba) only for a motor leader
+            from canflock.control.law import Law
+            from canflock.control.plant_runner import PlantRunner
+
             ls = leader_scenario(rig)
             self.plant = PlantRunner(ls, 1)
             self.law = Law(ls.controller, ls.adjacency, 1, self.period_s)
