@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import collections
 import functools
+import hashlib
+import json
 import keyword
 import linecache
 import math
 import numbers
 import struct
+import types
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -233,24 +236,82 @@ class Codec:
         return msg
 
 
+DBC = "canflock.dbc"
+#: the DBC as cantools parsed it, as plain data (``dbc_table``): a node reads this instead of
+#: parsing the DBC (cantools' import and parse cost most of a second); it names the DBC's
+#: SHA-256 and is used only when that matches, so the DBC stays the one source of truth
+DBC_CACHE = "canflock.dbc.json"
+#: what the codec reads of a cantools Message and Signal: all the parse cache keeps
+MESSAGE_FIELDS = ("name", "frame_id", "is_extended_frame", "is_container", "length", "is_fd")
+SIGNAL_FIELDS = (
+    "name", "byte_order", "start", "length", "is_float", "offset", "multiplexer_ids",
+    "is_multiplexer", "scale", "is_signed", "minimum", "maximum", "unit",
+)  # fmt: skip
+
+
+def dbc_text() -> str:
+    """The packaged canflock.dbc."""
+    return resources.files("canflock.protocol").joinpath(DBC).read_text("utf-8")
+
+
 @functools.cache
 def database() -> Any:
     """The packaged canflock.dbc as a cantools Database (strict), read once."""
     import cantools  # lazily: importing canflock.protocol stays cheap
 
-    text = resources.files("canflock.protocol").joinpath("canflock.dbc").read_text("utf-8")
-    return cantools.database.load_string(text, database_format="dbc", strict=True)
+    return cantools.database.load_string(dbc_text(), database_format="dbc", strict=True)
+
+
+def dbc_table(db: Any, text: str) -> dict[str, Any]:
+    """What the codec reads of a cantools Database parsed from ``text``, as JSON-ready data
+    (the content of DBC_CACHE)."""
+    return {
+        "dbc_sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
+        "messages": [
+            {
+                **{f: getattr(m, f) for f in MESSAGE_FIELDS},
+                "signals": [{f: getattr(s, f) for f in SIGNAL_FIELDS} for s in m.signals],
+            }
+            for m in db.messages
+        ],
+    }
+
+
+def cached_table() -> dict[str, Any] | None:
+    """The packaged parse cache when it was made from the packaged DBC, else None."""
+    try:
+        text = resources.files("canflock.protocol").joinpath(DBC_CACHE).read_text("utf-8")
+        table: dict[str, Any] = json.loads(text)
+    except (OSError, ValueError):
+        return None
+    digest = hashlib.sha256(dbc_text().encode("utf-8")).hexdigest()
+    return table if table.get("dbc_sha256") == digest else None
 
 
 @functools.cache
 def codec() -> Codec:
-    """The generated codec of the packaged DBC, built once."""
-    return build_codec(database())
+    """The generated codec of the packaged DBC, built once (from the parse cache when it is
+    current, else from cantools)."""
+    table = cached_table()
+    if table is None:
+        return build_codec(database())
+    messages = [
+        types.SimpleNamespace(
+            **{k: v for k, v in m.items() if k != "signals"},
+            signals=[types.SimpleNamespace(**s) for s in m["signals"]],
+        )
+        for m in table["messages"]
+    ]
+    return _codec_of(messages)
 
 
 def build_codec(db: Any) -> Codec:
     """A Codec for a cantools Database (DbcError if a message does not fit the assumptions)."""
-    messages = tuple(_build_message(m) for m in sorted(db.messages, key=lambda m: m.frame_id))
+    return _codec_of(db.messages)
+
+
+def _codec_of(dbc_messages: Any) -> Codec:
+    messages = tuple(_build_message(m) for m in sorted(dbc_messages, key=lambda m: m.frame_id))
     by_id = {m.frame_id: m for m in messages}
     by_name = {m.name: m for m in messages}
     if len(by_id) != len(messages) or len(by_name) != len(messages):

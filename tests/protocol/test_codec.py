@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from typing import Any
@@ -284,3 +285,34 @@ def test_values_of_a_decode_encode_again(case: tuple[MessageCodec, dict[str, Any
     data = msg.encode(values)
     assert msg.encode(msg.decode(data)._asdict()) == data
     assert msg.encode_clamped(values) == (data, ())
+
+
+# --- the parse cache (protocol/canflock.dbc.json) --------------------------------------------
+
+
+def test_the_parse_cache_is_the_dbc_as_cantools_parses_it() -> None:
+    from canflock.protocol.codec import cached_table, dbc_table, dbc_text
+
+    table = cached_table()
+    assert table is not None, "stale: run tools/dbc-cache.py after changing the DBC"
+    assert table == json.loads(json.dumps(dbc_table(database(), dbc_text())))
+
+
+def test_the_codec_of_the_cache_is_the_codec_of_cantools() -> None:
+    cached, parsed = codec(), build_codec(database())
+    assert [m.name for m in cached] == [m.name for m in parsed]
+    for a, b in zip(cached, parsed, strict=True):
+        assert (a.frame_id, a.length, a.is_fd, a.signals) == (
+            b.frame_id,
+            b.length,
+            b.is_fd,
+            b.signals,
+        )
+        assert a.source == b.source and a.struct.format == b.struct.format
+
+
+def test_a_cache_of_another_dbc_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    from canflock.protocol import codec as codec_module
+
+    monkeypatch.setattr(codec_module, "dbc_text", lambda: 'VERSION "other"\n')
+    assert codec_module.cached_table() is None
