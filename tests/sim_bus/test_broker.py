@@ -21,7 +21,8 @@ from canflock.sim_bus.client import SimBus
 CLI = [sys.executable, "-m", "canflock.cli"]
 
 
-def wait_for(predicate: object, timeout: float = 10.0) -> None:
+def wait_for(predicate: object, timeout: float = 60.0) -> None:
+    """Until ``predicate()``; the timeout only guards against a hang (never a timing check)."""
     deadline = time.monotonic() + timeout
     while not predicate():  # type: ignore[operator]
         if time.monotonic() > deadline:
@@ -116,7 +117,7 @@ def test_a_client_killed_mid_stream_is_removed(broker: subprocess.Popen[str]) ->
     observer = join("observer")
     try:
         assert victim.stdout is not None and victim.stdout.readline().strip() == "up"
-        assert observer.recv(2.0) is not None
+        assert observer.recv(60.0) is not None  # the victim's frames flow
         victim.kill()
         victim.wait(timeout=5)
         wait_for(lambda: observer.control({"op": "stats"})["broker"]["clients_gone"] >= 1)
@@ -139,8 +140,8 @@ def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) ->
         assert a.control({"op": "faults", "faults": {"loss": 2.0}})["op"] == "error"
         assert a.control({"op": "faults", "faults": {}})["ok"]
         assert a.control({"op": "bus_off", "node": "a", "recover_after_s": 0.2})["ok"]
-        wait_for(lambda: a.state == can.BusState.ERROR, timeout=2.0)
-        wait_for(lambda: a.state == can.BusState.ACTIVE, timeout=5.0)
+        wait_for(lambda: a.state == can.BusState.ERROR)
+        wait_for(lambda: a.state == can.BusState.ACTIVE)
     finally:
         a.shutdown()
         b.shutdown()

@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 
+from canflock.studies.experiments import report as report_module
 from canflock.studies.experiments.plan import load_plan
 from canflock.studies.experiments.run import run_sweep
 
@@ -37,6 +38,13 @@ values = [0.0, 0.05]
 """
 
 
+@pytest.fixture(autouse=True)
+def _no_plots(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests read tables and text: the plots (about a second a PNG) are not drawn
+    (tests/studies/test_experiment.py looks at them)."""
+    monkeypatch.setattr(report_module, "write_plots", lambda out, plan, records: [])
+
+
 def rows(out: Path) -> list[dict[str, Any]]:
     data: list[dict[str, Any]] = json.loads((out / "results.json").read_text())
     return data
@@ -56,9 +64,11 @@ def test_virtual_mode_gives_identical_tables_for_identical_seeds(tmp_path: Path)
 
 def test_delay_degrades_J_of_apf_smc_monotonically_in_sweep_1(tmp_path: Path) -> None:
     plan = load_plan("delay-controllers", repetitions=1).subset(
-        lambda p: p.axes["controller"] in ("apf_smc_sgn", "apf_smc_sat")
-        and p.axes["jitter_s"] == 0
-        and p.axes["delay_s"] in (0.0, 0.001, 0.002, 0.005)
+        lambda p: (
+            p.axes["controller"] in ("apf_smc_sgn", "apf_smc_sat")
+            and p.axes["jitter_s"] == 0
+            and p.axes["delay_s"] in (0.0, 0.001, 0.002, 0.005)
+        )
     )
     out = tmp_path / "out"
     run_sweep(plan, out)

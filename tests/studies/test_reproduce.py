@@ -25,7 +25,8 @@ PAPER_FIGS = (
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("reproduce")
     done = subprocess.run(
-        [sys.executable, "-m", "canflock.cli", "reproduce", "--out", str(folder)],
+        # the recording and its picture: tests/studies/test_reproduce_recording.py
+        [sys.executable, "-m", "canflock.cli", "reproduce", "--out", str(folder), "--no-recording"],
         check=False,
         capture_output=True,
         text=True,
@@ -88,5 +89,5 @@ def test_report_states_findings_with_numbers(out: Path) -> None:
     assert horizon["3"] < horizon["10"] < horizon["20"]  # J grows with the horizon
     for rel in ("figures/exp2/A-b1/fig10_tracking_errors.png", "figures/extra/b_of_t.png"):
         assert f"]({rel})" in report and (out / rel).exists()
-    assert "The same run in the rig's rerun view" in report
-    assert (out / "recording.rrd").stat().st_size > 0
+    assert "The same run in the rig's rerun view" not in report  # --no-recording
+    assert not (out / "recording.rrd").exists()
