@@ -13,7 +13,7 @@ error frames, bit rate, interference, reference and control rates, followers, co
 gains) for its repetitions, in virtual time (the bus model with the network lockstep), as the
 multi-process demo on the simulated bus (realtime) or on SocketCAN vcan0 (vcan). The sweep
 file's format is described in canflock.rig.sweep; see the shipped ones with
-`canflock experiment list` (their files are in canflock/nodes/sweeps/).
+`canflock experiment list` (their files are in canflock/rig/sweeps/).
 """
 
 EPILOG = """\

@@ -21,15 +21,17 @@ COMMANDS = (
 )  # fmt: skip
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand that imports."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand that imports (``only``: with that one
+    alone, which is all a command line naming it needs: each process imports just its own
+    subcommand's module)."""
     parser = argparse.ArgumentParser(
         prog="canflock",
         description="Robust synchronous control of several motors over a CAN bus "
         "(APF + sliding mode, leader-follower).",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"canflock.cli.{name.replace('-', '_')}")
             module.add_subparser(sub)
@@ -46,7 +48,8 @@ def _broken(exc: Exception) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``canflock`` console script."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
