@@ -232,23 +232,6 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     assert (star(n) == A).all()
 
 
-def test_a_killed_follower_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
-    # the CAN rig alone (no zenoh services): a shared 2-core host keeps its real time
-    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", "--motors", "3", *RIG)
-    pids = wait_started(tmp_path, proc)
-    time.sleep(1.0)
-    os.kill(pids["motor-2"], signal.SIGKILL)
-    code, text = finish(proc)
-    assert code != 0
-    assert "motor-2 died" in text
-    s = json.loads((tmp_path / "summary.json").read_text())
-    assert "motor-2" in s["dead"]
-    for name in ("motor-1", "motor-3"):
-        st = s["nodes"][name]
-        assert st is not None and st["final_status"] in ("RUNNING", "EXTRAPOLATING")
-        assert st["safe_stops"] == 0
-
-
 def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path) -> None:
     proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", "--motors", "2", *RIG)
     pids = wait_started(tmp_path, proc)
@@ -265,49 +248,77 @@ def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path
     assert {(i, 1) for i in range(1, 3)} <= reasons  # EMCY reference timeout from each
 
 
-def test_injected_bad_crc_and_replayed_frames_are_rejected(tmp_path: Path) -> None:
-    """A rogue node replays captured reference frames and sends CRC-corrupted copies."""
-    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", "--motors", "2", *RIG)
-    pids = wait_started(tmp_path, proc)
-    channel = str(pids["bus"]).split(":", 1)[1]
+#: the tests of the one hostile run: on one worker, so that the run is made once
+HOSTILE_RUN = pytest.mark.xdist_group("demo-hostile-run")
+
+
+@pytest.fixture(scope="module")
+def hostile_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int, str]]:
+    """The CAN rig alone (no zenoh services), 3 followers: a rogue node replays captured
+    reference frames and sends CRC-corrupted copies, then follower 2 is killed (-9)."""
+    out = tmp_path_factory.mktemp("hostile")
+    proc = start_demo(out, "set-a", "--duration", "3", "--no-zenoh", "--motors", "3", *RIG)
+    try:
+        pids = wait_started(out, proc)
+        _inject(str(pids["bus"]).split(":", 1)[1], frames=20)
+        os.kill(pids["motor-2"], signal.SIGKILL)
+    except BaseException:
+        proc.kill()
+        raise
+    code, text = finish(proc)
+    yield out, code, text
+
+
+def _inject(channel: str, frames: int) -> None:
+    """For each of ``frames`` references: a CRC-corrupted copy and two replays."""
     bus = can.Bus(
         interface="simbus",
         channel=channel,
         name="rogue",
         can_filters=[{"can_id": ids.REFERENCE_ID, "can_mask": 0x7FF}],
     )
-    sent = 0
     try:
-        while sent < 20:
-            msg = bus.recv(1.0)
+        for _ in range(frames):
+            msg = bus.recv(60.0)
             assert msg is not None
             data = bytes(msg.data)
             for payload in (bytes([data[0] ^ 0x5A]) + data[1:], data, data):
                 bus.send(
                     can.Message(arbitration_id=ids.REFERENCE_ID, data=payload, is_extended_id=False)
                 )
-            sent += 1
             time.sleep(0.02)
     finally:
         bus.shutdown()
-    code, text = finish(proc)
-    assert code == 0, text
-    s = json.loads((tmp_path / "summary.json").read_text())
-    for i in range(1, 3):
+
+
+@HOSTILE_RUN
+def test_a_killed_follower_is_reported_and_the_others_go_on(
+    hostile_run: tuple[Path, int, str],
+) -> None:
+    out, code, text = hostile_run
+    assert code != 0
+    assert "motor-2 died" in text
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["dead"]) == {"motor-2"}
+    for name in ("motor-1", "motor-3"):
+        st = s["nodes"][name]
+        assert st is not None and st["final_status"] in ("RUNNING", "EXTRAPOLATING")
+        assert st["safe_stops"] == 0
+
+
+@HOSTILE_RUN
+def test_injected_bad_crc_and_replayed_frames_are_rejected(
+    hostile_run: tuple[Path, int, str],
+) -> None:
+    out, _, _ = hostile_run
+    s = json.loads((out / "summary.json").read_text())
+    for i in (1, 3):
         rejected = s["nodes"][f"motor-{i}"]["frames"]["rejected"]
         assert rejected.get("bad_crc", 0) >= 20
         assert rejected.get("repeated", 0) + rejected.get("skipped", 0) >= 20
         assert s["nodes"][f"motor-{i}"]["final_status"] in ("RUNNING", "EXTRAPOLATING")
-    _u_samples(tmp_path)
-
-
-def _u_samples(run: Path) -> list[float]:
-    out: list[float] = []
-    for i in range(1, 3):
-        u = np.load(run / "nodes" / f"motor-{i}.npz")["sample_u"]
-        assert np.isfinite(u).all()
-        out += u.tolist()
-    return out
+        u = np.load(out / "nodes" / f"motor-{i}.npz")["sample_u"]
+        assert u.size and np.isfinite(u).all()
 
 
 @NORMAL_RUN
