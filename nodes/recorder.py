@@ -336,6 +336,8 @@ class Recorder:
         arrival = time.time() if arrival is None else arrival
         sub = key[len(self.prefix) :] if key.startswith(self.prefix) else None
         with self._lock:
+            if self._closed:  # arrived while closing: the file is being finished without it
+                return False
             totals = self._totals
             totals.received += 1
             route = self._routes.get(sub) if sub is not None else None
@@ -461,9 +463,10 @@ class Recorder:
 
     def close(self) -> dict[str, Any]:
         """Stop receiving, flush, log the final counters, close the sinks; the final stats."""
-        if self._closed:
-            return self.stats()
-        self._closed = True
+        with self._lock:  # from here on no sample is taken: all that was is in the file
+            if self._closed:
+                return self.stats()
+            self._closed = True
         if self._subscriber is not None:
             with contextlib.suppress(Exception):
                 self._subscriber.undeclare()

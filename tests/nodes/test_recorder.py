@@ -538,6 +538,12 @@ def test_ingest_rejects_without_logging(tmp_path: Path) -> None:
     assert not r.ingest(p + "leader/state", nan)
     s = r.close()
     assert (s["logged"], s["duplicates"], s["unknown_key"], s["malformed"]) == (1, 1, 2, 1)
+    # a sample that arrives while the file is being finished is not taken (nor counted): the
+    # counters and the file agree
+    late = telemetry.encode(Kind.LEADER, 2, T0 + 0.01, np.array([1.0, 2.0]))
+    assert not r.ingest(p + "leader/state", late)
+    assert r.stats() == s and r.close() == s
+    assert len(read_rrd(tmp_path / "a.rrd")["/angles/theta_0"]["bus_time"]) == s["logged"]
     assert read_rrd(tmp_path / "a.rrd")["/angles/theta_0"]["Scalars:scalars"] == [[1.0]]
 
 
