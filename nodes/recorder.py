@@ -464,9 +464,9 @@ class Recorder:
     def close(self) -> dict[str, Any]:
         """Stop receiving, flush, log the final counters, close the sinks; the final stats."""
         with self._lock:  # from here on no sample is taken: all that was is in the file
-            if self._closed:
-                return self.stats()
-            self._closed = True
+            was, self._closed = self._closed, True
+        if was:
+            return self.stats()
         if self._subscriber is not None:
             with contextlib.suppress(Exception):
                 self._subscriber.undeclare()
