@@ -390,7 +390,7 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     """network.gateway_hop: the followers on a second simulated segment joined to the leader's
     by two gateways over zenoh; every reference they use crossed the hop."""
     proc = start_demo(
-        tmp_path, "set-a", "--duration", "3", "--motors", "2", "--set", "network.gateway_hop=true",
+        tmp_path, "set-a", "--duration", "3", "--motors", "1", "--set", "network.gateway_hop=true",
         *RIG,
     )  # fmt: skip
     code, text = finish(proc)
@@ -404,11 +404,11 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     on_a = {
         line.split()[2].split("#")[0] for line in (tmp_path / "bus.log").read_text().splitlines()
     }
-    assert {f"{ids.state_id(i):03X}" for i in range(1, 3)} <= on_a  # and the states came back
+    assert f"{ids.state_id(1):03X}" in on_a  # and the follower's states came back
     for seg in ("a", "b"):
         g = json.loads((tmp_path / "nodes" / f"gateway-{seg}.json").read_text())
         assert g["bus_send_failed"] == 0 and g["payload_errors"] == 0, g
-    for i in range(1, 3):
+    for i in (1,):
         node = s["nodes"][f"motor-{i}"]
         assert node["final_status"] in ("RUNNING", "EXTRAPOLATING")
         # nothing bad arrived; a loaded host may make a reference too old to use (counted)

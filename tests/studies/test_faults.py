@@ -220,11 +220,11 @@ def test_the_campaign_covers_every_node_and_fault_kind() -> None:
 
 
 def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str], Any]:
-    """``canflock faults --only ...`` at 250 Hz (the campaign's detections and outcomes do not
-    depend on the rate; the whole campaign at its own rate runs in CI)."""
+    """``canflock faults --only ...`` with 1 follower at 250 Hz (the campaign's detections and
+    outcomes depend on neither; the whole campaign, at its own rate, runs in CI)."""
     args = [a for name in only for a in ("--only", name)]
     done = subprocess.run(
-        [*CLI, "faults", *args, "--rate", "250", "--out", str(out)],
+        [*CLI, "faults", *args, "--rate", "250", "--motors", "1", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=600,
@@ -247,9 +247,9 @@ def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
     lr = by["leader-return"]
     kinds = {d["kind"]: d["measured_s"] for d in lr["detections"]}
     assert kinds.keys() >= {"heartbeat lost:leader", "reference timeout:motor-1",
-                            "EMCY resumed:motor-2", "heartbeat back:leader"}  # fmt: skip
+                            "EMCY resumed:motor-1", "heartbeat back:leader"}  # fmt: skip
     assert all(v is not None and v >= 0 for v in kinds.values())
-    assert lr["figures"]["finals"] == {"motor-1": "RUNNING", "motor-2": "RUNNING"}
+    assert lr["figures"]["finals"] == {"motor-1": "RUNNING"}
     assert "| fault | detected by |" in (tmp_path / "faults.md").read_text()
 
 
