@@ -10,7 +10,7 @@
 #   5. the rig of docker/compose.yaml for CANFLOCK_CI_RUN_S seconds (supervisor --duration),
 #      then `stop`: every container must exit 0 (none killed);
 #   6. checks of the data folder: rig.rrd opens (`rerun rrd verify`, and read back with
-#      tests/nodes/rrdio.py: angles/theta_i and sync/E of all 4 followers), bus.log decodes,
+#      canflock.recording.read: angles/theta_i and sync/E of all 4 followers), bus.log decodes,
 #      every CAN node wrote its statistics;
 #   7. always: `down -v` (containers and volumes of this run), phase durations.
 #
@@ -201,7 +201,7 @@ import can
 
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
-from tests.nodes.rrdio import read_rrd
+from canflock.recording.read import read_rrd
 
 data = Path(sys.argv[1])
 n = 4
