@@ -186,6 +186,11 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
     netns, router_ip = net
     t_begin = time.monotonic()
     _, data = scenario_file.load_raw("set-a")
+    # 250 Hz and a 0.5 s extrapolation: a loaded host's stalls are no reference timeouts, the
+    # cut of B's link is (and the rig behaves the same, for a quarter of the CPU)
+    data = scenario_file.apply_overrides(
+        data, ["rates.control_hz=250", "network.extrapolate_s=0.5"]
+    )
     data = scenario_file.scale_followers(data, len(FOLLOWERS))
     data.setdefault("scenario", {})["duration_s"] = 600.0  # the test decides when to stop
     import tomli_w
