@@ -49,7 +49,7 @@ def broker(run_dir: Path) -> Iterator[subprocess.Popen[str]]:
     yield proc
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
+        proc.wait(timeout=60)  # a hang guard, not a timing
 
 
 def join(name: str, **kw: object) -> SimBus:
@@ -76,7 +76,7 @@ def test_frames_cross_with_wire_timing_and_the_log_decodes(
         a.shutdown()
         b.shutdown()
     broker.send_signal(signal.SIGTERM)
-    assert broker.wait(timeout=10) == 0
+    assert broker.wait(timeout=60) == 0  # a hang guard
     assert not (run_dir / "run" / "rig.sock").exists()
     logged = list(can.LogReader(run_dir / "bus.log"))
     assert [m.arbitration_id for m in logged] == [0x100 + k for k in range(5)]
@@ -119,7 +119,7 @@ def test_a_client_killed_mid_stream_is_removed(broker: subprocess.Popen[str]) ->
         assert victim.stdout is not None and victim.stdout.readline().strip() == "up"
         assert observer.recv(60.0) is not None  # the victim's frames flow
         victim.kill()
-        victim.wait(timeout=5)
+        victim.wait(timeout=60)
         wait_for(lambda: observer.control({"op": "stats"})["broker"]["clients_gone"] >= 1)
         names = observer.control({"op": "stats"})["clients"]
         assert "victim" not in names
@@ -179,7 +179,13 @@ def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_
     finally:
         a.shutdown()
         logger.send_signal(signal.SIGINT)
-        _, err = logger.communicate(timeout=10)
+        try:  # a hang guard: how long the logger takes to stop under load is not the test
+            _, err = logger.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            logger.kill()
+            raise AssertionError(
+                f"can.logger ignored SIGINT for 60 s: {logger.communicate()}"
+            ) from None
     assert [m.arbitration_id for m in can.LogReader(out)] == [0x300, 0x301, 0x302], err
 
 

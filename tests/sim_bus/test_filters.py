@@ -55,7 +55,7 @@ def broker(run_dir: Path) -> Iterator[subprocess.Popen[str]]:
     yield proc
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
+        proc.wait(timeout=60)  # a hang guard, not a timing
 
 
 def join(name: str, **kw: object) -> SimBus:
@@ -176,7 +176,7 @@ def test_constructor_filters_take_effect_at_connect(
     finally:
         motor.shutdown()
     broker.send_signal(signal.SIGTERM)
-    assert broker.wait(timeout=10) == 0
+    assert broker.wait(timeout=60) == 0  # a hang guard
     final = json.loads((run_dir / "stats.json").read_text())
     assert final["broker"]["frames_filtered"] == 0
 
