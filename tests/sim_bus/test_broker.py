@@ -147,10 +147,23 @@ def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) ->
         b.shutdown()
 
 
+# python-can's own logger (can.logger.main), stopped as Ctrl-C stops it (KeyboardInterrupt in
+# its receive loop) when the test closes its stdin: no signal, so nothing else on a busy host
+# (a stopped or starved process group, a signal that arrives late) decides when it ends
+LOGGER = (
+    "import _thread, sys, threading, can.logger\n"
+    "threading.Thread(target=lambda: (sys.stdin.read(), _thread.interrupt_main()), daemon=True)"
+    ".start()\n"
+    "sys.argv = ['can.logger', *sys.argv[1:]]\n"
+    "can.logger.main()\n"
+)
+
+
 def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_dir: Path) -> None:
     out = run_dir / "captured.log"
     logger = subprocess.Popen(
-        [sys.executable, "-u", "-m", "can.logger", "-i", "simbus", "-c", "rig", "-f", str(out)],
+        [sys.executable, "-u", "-c", LOGGER, "-i", "simbus", "-c", "rig", "-f", str(out)],
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -178,13 +191,13 @@ def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_
         assert done.returncode == 0 and "3 frames" in done.stdout
     finally:
         a.shutdown()
-        logger.send_signal(signal.SIGINT)
-        try:  # a hang guard: how long the logger takes to stop under load is not the test
+        try:  # closing stdin ends it; 60 s is a hang guard, not a timing
             _, err = logger.communicate(timeout=60)
         except subprocess.TimeoutExpired:
+            state = Path(f"/proc/{logger.pid}/status").read_text().splitlines()[:3]
             logger.kill()
             raise AssertionError(
-                f"can.logger ignored SIGINT for 60 s: {logger.communicate()}"
+                f"can.logger did not stop: {state} {logger.communicate()}"
             ) from None
     assert [m.arbitration_id for m in can.LogReader(out)] == [0x300, 0x301, 0x302], err
 
