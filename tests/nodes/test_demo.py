@@ -233,7 +233,9 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
 
 
 def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path) -> None:
-    proc = start_demo(tmp_path, "set-a", "--duration", "3", "--no-zenoh", "--motors", "2", *RIG)
+    # 12 s: the leader's end (its outputs written) and the followers' reference timeout fall
+    # well inside the run however loaded the host is; the run is not cut short by the test
+    proc = start_demo(tmp_path, "set-a", "--duration", "12", "--no-zenoh", "--motors", "2", *RIG)
     pids = wait_started(tmp_path, proc)
     time.sleep(1.0)
     os.kill(pids["leader"], signal.SIGTERM)

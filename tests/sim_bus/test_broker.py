@@ -151,7 +151,8 @@ def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) ->
 # its receive loop) when the test closes its stdin: no signal, so nothing else on a busy host
 # (a stopped or starved process group, a signal that arrives late) decides when it ends
 LOGGER = (
-    "import _thread, sys, threading, can.logger\n"
+    "import _thread, faulthandler, signal, sys, threading, can.logger\n"
+    "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
     "threading.Thread(target=lambda: (sys.stdin.read(), _thread.interrupt_main()), daemon=True)"
     ".start()\n"
     "sys.argv = ['can.logger', *sys.argv[1:]]\n"
@@ -195,6 +196,8 @@ def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_
             _, err = logger.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             state = Path(f"/proc/{logger.pid}/status").read_text().splitlines()[:3]
+            logger.send_signal(signal.SIGUSR1)  # faulthandler: where every thread is
+            time.sleep(1.0)
             logger.kill()
             raise AssertionError(
                 f"can.logger did not stop: {state} {logger.communicate()}"
