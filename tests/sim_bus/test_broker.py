@@ -147,14 +147,14 @@ def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) ->
         b.shutdown()
 
 
-# python-can's own logger (can.logger.main), stopped as Ctrl-C stops it (KeyboardInterrupt in
-# its receive loop) when the test closes its stdin: no signal, so nothing else on a busy host
-# (a stopped or starved process group, a signal that arrives late) decides when it ends
+# python-can's own logger (can.logger.main), stopped by Ctrl-C (SIGINT) as a user stops it. The
+# wrapper gives SIGINT Python's default handler first: a test run started in the background of
+# a shell without job control inherits SIGINT ignored, and so would the logger (it installs no
+# handler of its own); faulthandler says where it is if it ever hangs
 LOGGER = (
-    "import _thread, faulthandler, signal, sys, threading, can.logger\n"
+    "import faulthandler, signal, sys, can.logger\n"
+    "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
     "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
-    "threading.Thread(target=lambda: (sys.stdin.read(), _thread.interrupt_main()), daemon=True)"
-    ".start()\n"
     "sys.argv = ['can.logger', *sys.argv[1:]]\n"
     "can.logger.main()\n"
 )
@@ -164,7 +164,6 @@ def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_
     out = run_dir / "captured.log"
     logger = subprocess.Popen(
         [sys.executable, "-u", "-c", LOGGER, "-i", "simbus", "-c", "rig", "-f", str(out)],
-        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -192,7 +191,8 @@ def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_
         assert done.returncode == 0 and "3 frames" in done.stdout
     finally:
         a.shutdown()
-        try:  # closing stdin ends it; 60 s is a hang guard, not a timing
+        logger.send_signal(signal.SIGINT)
+        try:  # a hang guard, not a timing
             _, err = logger.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             state = Path(f"/proc/{logger.pid}/status").read_text().splitlines()[:3]
