@@ -249,9 +249,18 @@ SIGNAL_FIELDS = (
 )  # fmt: skip
 
 
+def _packaged(name: str) -> str:
+    """A text file of this package (the DBC or its parse cache)."""
+    return resources.files("canflock.protocol").joinpath(name).read_text("utf-8")
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def dbc_text() -> str:
     """The packaged canflock.dbc."""
-    return resources.files("canflock.protocol").joinpath(DBC).read_text("utf-8")
+    return _packaged(DBC)
 
 
 @functools.cache
@@ -266,7 +275,7 @@ def dbc_table(db: Any, text: str) -> dict[str, Any]:
     """What the codec reads of a cantools Database parsed from ``text``, as JSON-ready data
     (the content of DBC_CACHE)."""
     return {
-        "dbc_sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
+        "dbc_sha256": _sha256(text),
         "messages": [
             {
                 **{f: getattr(m, f) for f in MESSAGE_FIELDS},
@@ -280,12 +289,10 @@ def dbc_table(db: Any, text: str) -> dict[str, Any]:
 def cached_table() -> dict[str, Any] | None:
     """The packaged parse cache when it was made from the packaged DBC, else None."""
     try:
-        text = resources.files("canflock.protocol").joinpath(DBC_CACHE).read_text("utf-8")
-        table: dict[str, Any] = json.loads(text)
+        table: dict[str, Any] = json.loads(_packaged(DBC_CACHE))
     except (OSError, ValueError):
         return None
-    digest = hashlib.sha256(dbc_text().encode("utf-8")).hexdigest()
-    return table if table.get("dbc_sha256") == digest else None
+    return table if table.get("dbc_sha256") == _sha256(dbc_text()) else None
 
 
 @functools.cache

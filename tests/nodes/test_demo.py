@@ -410,12 +410,11 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     for seg in ("a", "b"):
         g = json.loads((tmp_path / "nodes" / f"gateway-{seg}.json").read_text())
         assert g["bus_send_failed"] == 0 and g["payload_errors"] == 0, g
-    for i in (1,):
-        node = s["nodes"][f"motor-{i}"]
-        assert node["final_status"] in ("RUNNING", "EXTRAPOLATING")
-        # nothing bad arrived; a loaded host may make a reference too old to use (counted)
-        rejected = node["frames"]["rejected"]
-        assert node["frames"]["accepted"] > 100 and set(rejected) <= {"stale", "skipped"}, rejected
+    node = s["nodes"]["motor-1"]
+    assert node["final_status"] in ("RUNNING", "EXTRAPOLATING")
+    # nothing bad arrived; a loaded host may make a reference too old to use (counted)
+    rejected = node["frames"]["rejected"]
+    assert node["frames"]["accepted"] > 100 and set(rejected) <= {"stale", "skipped"}, rejected
     assert (tmp_path / "demo.rrd").stat().st_size > 0
 
 
