@@ -135,6 +135,9 @@ def _report(out: Outcome, start_timeout_s: float) -> None:
     if not out.started:
         _say(f"missed the start (no heartbeat within {start_timeout_s:g} s): {missing}; STOP sent")
         return
+    if out.gaps:
+        gaps = ", ".join(f"{name} {age:.2f} s" for name, age in out.gaps.items())
+        _say(f"longest heartbeat gap: {gaps}")
     for name, age in out.silent.items():
         _say(f"{name} went silent during the run (longest gap {age:.1f} s without a heartbeat)")
     if out.not_stopped:

@@ -21,7 +21,8 @@ services:
               "--log", "/data/bus.log",
               "--rig", "${RIG:-canflock}", "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
               "--wait-for", "bridge", "--wait-for", "recorder",
-              "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}"]
+              "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}",
+              "--silent-after", "${SILENT_AFTER:-1}"]
 
   leader:
     depends_on: !override [zenoh-router]

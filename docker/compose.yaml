@@ -18,6 +18,8 @@
 #   ZENOH_PORT          the zenoh router's port (127.0.0.1)    17447
 #   SUPERVISE_DURATION  seconds the supervisor runs the rig    0 (until stopped)
 #   START_TIMEOUT       seconds to wait for every node         60
+#   SILENT_AFTER        seconds without a heartbeat before the 1 (10 heartbeats of the presets)
+#                       supervisor counts a node silent (exit 1)
 #
 # Set A has 4 followers (motor-1..4); a scenario with more needs more motor services.
 
@@ -57,7 +59,8 @@ services:
     command: ["supervise", "${SCENARIO:-set-a}", "--bus", "${BUS:-simbus:canflock}",
               "--rig", "${RIG:-canflock}", "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
               "--wait-for", "bridge", "--wait-for", "recorder",
-              "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}"]
+              "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}",
+              "--silent-after", "${SILENT_AFTER:-1}"]
     depends_on: [zenoh-router, broker]
 
   leader:

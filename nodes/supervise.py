@@ -58,6 +58,7 @@ class Outcome:
     started: bool = False
     missed_start: list[str] = field(default_factory=list)
     silent: dict[str, float] = field(default_factory=dict)  # name -> longest silence, s
+    gaps: dict[str, float] = field(default_factory=dict)  # name -> longest heartbeat gap, s
     ran_s: float = 0.0
     not_stopped: list[str] = field(default_factory=list)  # still beating after STOP
     interrupted: bool = False  # stopped before the start
@@ -176,6 +177,7 @@ def _watch_run(watch: _Watch, stop: Callable[[], bool], out: Outcome) -> None:
         watch.heartbeat(NmtState.OPERATIONAL)
         for node, name in config.nodes.items():
             age = now - watch.last[node]
+            out.gaps[name] = max(out.gaps.get(name, 0.0), age)
             if age > config.silent_s:
                 out.silent[name] = max(out.silent.get(name, 0.0), age)
                 if node not in silent:

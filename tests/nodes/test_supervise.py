@@ -63,6 +63,7 @@ def test_lockstep_start_run_and_stop(rig4: Rig4) -> None:
     out = supervise(rig4.sup, config(1.0), RigClock(rig4), lambda: False, lines.append)
     assert out.exit_code == 0 and out.started and out.silent == {} and out.not_stopped == []
     assert out.ran_s >= 1.0
+    assert set(out.gaps) == set(NAMES.values()) and 0 < max(out.gaps.values()) < 0.5
     assert rig4.leader.t0 is not None and rig4.leader.frames > 500  # 1 kHz from START
     for m in rig4.motors:
         assert m.done and m.status in (MotorStatus.RUNNING, MotorStatus.EXTRAPOLATING)
@@ -83,6 +84,8 @@ def test_lockstep_a_follower_that_goes_silent_is_named(rig4: Rig4) -> None:
     out = supervise(rig4.sup, config(2.0), RigClock(rig4), stop, lines.append)
     assert out.started and out.exit_code == 1
     assert set(out.silent) == {"motor-2"} and out.silent["motor-2"] > 0.5
+    assert out.gaps["motor-2"] == out.silent["motor-2"]
+    assert all(gap < 0.5 for name, gap in out.gaps.items() if name != "motor-2")
     assert any(line.startswith("motor-2 went silent") for line in lines)
     assert any("(silent: motor-2)" in line for line in lines)
 
@@ -179,6 +182,8 @@ def test_supervise_starts_the_rig_runs_it_and_stops_it(nodes: Nodes) -> None:
     code, text = finish(nodes.supervise("--duration", "2"))
     assert code == 0, text
     assert "all 3 nodes up" in text and "START" in text and "STOP sent: ok" in text
+    gaps = next(line for line in text.splitlines() if "longest heartbeat gap:" in line)
+    assert all(name in gaps for name in ("leader", "motor-1", "motor-2")), gaps
     codes = nodes.exit_codes()  # STOP ended every node: none needs a signal
     assert codes == dict.fromkeys(nodes.nodes, 0), {n: nodes.log(n) for n in nodes.nodes}
     leader = json.loads((nodes.out / "leader.json").read_text())
