@@ -45,6 +45,7 @@ __all__ = [
     "NetworkRun",
     "NetworkViews",
     "WireGrid",
+    "ideal_views",
     "simulate_network",
 ]
 
@@ -113,6 +114,25 @@ class NetworkViews:
                 raise ValueError(f"NetworkViews.{name}: shape {got}, expected {want}")
         if np.any(self.nbr_tick > np.arange(K + 1)):
             raise ValueError("NetworkViews.nbr_tick: a state from a later tick than the view")
+
+
+def ideal_views(s: Scenario, ref_delay: int = 0) -> NetworkViews:
+    """Every follower at phase 0 sees the reference of ``ref_delay`` ticks ago and every
+    neighbour's state of this tick, on exact wire grids: the lockstep simulator's assumptions
+    (for delay 0, ``simulate_network`` then gives ``simulate``'s run)."""
+    n, K = s.n, s.steps
+    ref = s.reference.evaluate(control_grid(s))
+    k = np.clip(np.arange(K + 1) - ref_delay, 0, K)
+    exact = WireGrid()
+    return NetworkViews(
+        phase_s=np.zeros(n),
+        mode=np.full((n, K + 1), MODE_TRACKING),
+        theta0=np.tile(ref[0, k], (n, 1)),
+        omega0=np.tile(ref[1, k], (n, 1)),
+        nbr_tick=np.broadcast_to(np.arange(K + 1), (n, n, K + 1)).copy(),
+        angle=exact,
+        speed=exact,
+    )
 
 
 @dataclass(frozen=True, eq=False)

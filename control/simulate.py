@@ -234,20 +234,3 @@ def summarize_batch(scenarios: Sequence[Scenario], chunk: int | None = None) -> 
 def robustness(traj: Trajectory) -> Robustness:
     """The robustness check (``canflock.control.robustness``) along a trajectory."""
     return check(traj.scenario, traj.t, traj.theta, traj.omega, traj.accel_ref, traj.a, traj.b)
-
-
-def compile_kernels(scenario: Scenario) -> None:
-    """Compile (or load from numba's cache) every kernel a run of ``scenario`` uses: the
-    batch simulator, the plant step of a follower and the one-follower control law. For a
-    cache warmed ahead of time, e.g. for a VM whose CPU differs from this one."""
-    from canflock.control.codes import N_MEMORY
-    from canflock.control.kernel import law_one
-    from canflock.control.plant_runner import PlantRunner
-
-    s = scenario
-    simulate(s.replace(duration_s=2 * s.dt))
-    PlantRunner(s, 1).advance(0.0, 0)
-    ctrl = s.controller
-    adj = np.ascontiguousarray(ctrl.graph(s.adjacency))
-    theta, omega = np.zeros(s.n + 1), np.zeros(s.n + 1)
-    law_one(ctrl.code, ctrl.pack(), adj, 1, theta, omega, np.zeros((s.n, N_MEMORY)), s.dt)

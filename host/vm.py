@@ -242,14 +242,13 @@ def warm_numba(cache_dir: Path, log: Callable[[str], None]) -> Path:
     target = cache_dir / "numba"
     target.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(target))
-    code = (
-        "from canflock.control.simulate import compile_kernels\n"
-        "from canflock.rig.scenario_file import load_rig\n"
-        "compile_kernels(load_rig('set-a').scenario)\n"
-    )
     log("vcan-vm: loading the compiled kernels for the guest's CPU (compiled once)")
     done = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False
+        [sys.executable, "-m", "canflock.rig.warm"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     if done.returncode != 0:
         raise VmError(f"compiling the kernels failed: {done.stderr.strip()[-300:]}")

@@ -15,10 +15,11 @@ from canflock.control.netsim import (
     MODE_WAITING,
     NetworkViews,
     WireGrid,
+    ideal_views,
     simulate_network,
 )
 from canflock.control.scenario import Scenario
-from canflock.control.simulate import control_grid, simulate
+from canflock.control.simulate import simulate
 from canflock.control.topology import Topology
 from canflock.control.variation import Variation
 
@@ -29,23 +30,6 @@ EXACT = WireGrid()
 def scenario(**kw: object) -> Scenario:
     base = Scenario(variation=Variation("b1"), controller=SET_A, duration_s=2.0)
     return base.replace(**kw)
-
-
-def ideal_views(s: Scenario, ref_delay: int = 0) -> NetworkViews:
-    """Every follower at phase 0 sees the reference of ``ref_delay`` ticks ago and every
-    neighbour's state of this tick: the lockstep simulator's assumptions (for delay 0)."""
-    n, K = s.n, s.steps
-    ref = s.reference.evaluate(control_grid(s))
-    k = np.clip(np.arange(K + 1) - ref_delay, 0, K)
-    return NetworkViews(
-        phase_s=np.zeros(n),
-        mode=np.full((n, K + 1), MODE_TRACKING),
-        theta0=np.tile(ref[0, k], (n, 1)),
-        omega0=np.tile(ref[1, k], (n, 1)),
-        nbr_tick=np.broadcast_to(np.arange(K + 1), (n, n, K + 1)).copy(),
-        angle=EXACT,
-        speed=EXACT,
-    )
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,34 @@
+"""Every numba kernel of the project compiled (or loaded from numba's cache) at once:
+``compile_kernels``, run by ``python -m canflock.rig.warm`` and the VM runner."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from canflock.control.codes import N_MEMORY
+from canflock.control.controllers import outputs
+from canflock.control.kernel import apf_force, law_one
+from canflock.control.netsim import ideal_views, simulate_network
+from canflock.control.plant_runner import PlantRunner
+from canflock.control.scenario import Scenario
+from canflock.control.simulate import robustness, simulate
+
+
+def compile_kernels(scenario: Scenario) -> None:
+    """Compile (or load from numba's cache) every kernel of the project, with the argument
+    types a run of ``scenario`` gives them: the batch simulator, the plant step of a follower,
+    the one-follower and all-followers control laws, the virtual network engine, the
+    robustness check's APF part and the APF force. For a cache warmed ahead of time, e.g. for
+    a VM whose CPU differs from this one, or once before the test suite's workers start."""
+
+    s = scenario
+    short = s.replace(duration_s=2 * s.dt)
+    robustness(simulate(short))
+    PlantRunner(s, 1).advance(0.0, 0)
+    ctrl = s.controller
+    adj = np.ascontiguousarray(ctrl.graph(s.adjacency))
+    theta, omega = np.zeros(s.n + 1), np.zeros(s.n + 1)
+    law_one(ctrl.code, ctrl.pack(), adj, 1, theta, omega, np.zeros((s.n, N_MEMORY)), s.dt)
+    outputs(ctrl, s.adjacency, theta, omega)
+    simulate_network(short, ideal_views(short), stop_gain=20.0)
+    apf_force(0.0, 1.0, 1.0, 0.5, 1.0, True)
