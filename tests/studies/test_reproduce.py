@@ -1,4 +1,4 @@
-"""`canflock reproduce` as a real process: figures, results table and findings with numbers."""
+"""`canflock reproduce` as a real process: results table and findings with numbers."""
 
 from __future__ import annotations
 
@@ -12,21 +12,16 @@ import pytest
 # one worker runs this module: its module-scoped fixtures are made once
 pytestmark = pytest.mark.xdist_group("test_reproduce")
 
-PAPER_FIGS = (
-    "fig08_M1_apf_smc",
-    "fig09_M1_apf",
-    "fig10_tracking_errors",
-    "fig11_sync_errors",
-    "fig12_positions_apf_smc",
-)
-
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("reproduce")
+    # the recording and its picture: tests/studies/test_reproduce_recording.py; the figures
+    # (0.5 s of drawing each, 89 of them): test_reproduce_report.py draws them all without
+    # rendering, test_reproduce_figures.py renders each kind, CI runs `./dev reproduce`
+    command = ["reproduce", "--out", str(folder), "--no-recording", "--no-figures"]
     done = subprocess.run(
-        # the recording and its picture: tests/studies/test_reproduce_recording.py
-        [sys.executable, "-m", "canflock.cli", "reproduce", "--out", str(folder), "--no-recording"],
+        [sys.executable, "-m", "canflock.cli", *command],
         check=False,
         capture_output=True,
         text=True,
@@ -35,24 +30,6 @@ def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert done.returncode == 0, done.stderr
     assert "report:" in done.stdout
     return folder
-
-
-def test_figures_for_every_set_and_reading(out: Path) -> None:
-    for s in "ABC":
-        for form in ("paper", "km"):
-            for name in (
-                "fig04_position_M1",
-                "fig05_tracking_error_M1",
-                "fig06_tracking_errors",
-                "fig07_sync_errors",
-            ):
-                assert (
-                    out / "figures" / "exp1" / f"{s}-{form}" / f"{name}.png"
-                ).stat().st_size > 10_000
-        for reading in ("literal", "b1", "rel10", "km"):
-            for name in PAPER_FIGS:
-                path = out / "figures" / "exp2" / f"{s}-{reading}" / f"{name}.png"
-                assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_results_put_paper_claims_beside_measured_values(out: Path) -> None:
@@ -87,7 +64,6 @@ def test_report_states_findings_with_numbers(out: Path) -> None:
     findings = json.loads((out / "results.json").read_text())["findings"]
     horizon = next(f for f in findings if "horizon" in f["title"])["numbers"]["J_by_horizon"]["apf"]
     assert horizon["3"] < horizon["10"] < horizon["20"]  # J grows with the horizon
-    for rel in ("figures/exp2/A-b1/fig10_tracking_errors.png", "figures/extra/b_of_t.png"):
-        assert f"]({rel})" in report and (out / rel).exists()
+    assert "](figures/" not in report and not (out / "figures").exists()  # --no-figures
     assert "The same run in the rig's rerun view" not in report  # --no-recording
     assert not (out / "recording.rrd").exists()

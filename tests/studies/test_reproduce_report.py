@@ -9,9 +9,12 @@ import math
 from pathlib import Path
 
 import pytest
+from matplotlib.figure import Figure
 
+from canflock.studies import figures
 from canflock.studies.report import render
 from canflock.studies.reproduce import design
+from canflock.studies.reproduce import figures as rf
 from canflock.studies.reproduce import findings as fd
 from canflock.studies.reproduce import report as rr
 from canflock.studies.reproduce import runs as rp
@@ -103,6 +106,39 @@ def test_every_table_of_the_report_has_a_row_per_run_and_a_cell_per_column(
         assert {line.count("|") for line in lines} == {lines[0].count("|")}
     assert data["featured"] == [] and data["recording"] is None  # no figures, no recording
     assert RERUN not in text and text.endswith("A selection:\n\n")
+
+
+def test_draw_all_draws_every_figure_of_every_set_and_reading(
+    short: rp.Reproduction, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every figure built from its runs, at its path; not rendered (half a second each, 89 of
+    them): test_reproduce_figures.py renders and sizes each kind, CI runs `./dev reproduce`."""
+    built: dict[Path, int] = {}
+
+    def keep(fig: Figure, path: Path) -> Path:
+        assert fig.axes and all(ax.has_data() for ax in fig.axes), path
+        built[path.relative_to(short.out)] = len(fig.axes)
+        return path
+
+    monkeypatch.setattr(figures, "save", keep)
+    files = rf.draw_all(short)
+    expected = {
+        *(
+            Path("figures", "exp1", f"{s}-{form}", spec.file)
+            for s in design.SETS
+            for form in design.B_FORMS
+            for spec in rf.EXP1
+        ),
+        *(
+            Path("figures", "exp2", f"{s}-{reading}", spec.file)
+            for s in design.SETS
+            for reading in design.EXP2_READINGS
+            for spec in rf.EXP2
+        ),
+        *(Path("figures", "extra", file) for file, _ in rf.EXTRAS),
+    }
+    assert len(files) == len(built) == len(expected) == 89 and set(built) == expected
+    assert {Path(rel) for rel, _ in rr.FEATURED} <= expected  # the report's selection
 
 
 def made_up(recording: dict[str, object] | None) -> str:
