@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import copy
 import datetime
+import functools
 import json
 import tomllib
 from collections.abc import Mapping
@@ -139,11 +140,17 @@ def _resolve(source: str, seen: tuple[str, ...] = ()) -> tuple[str, dict[str, An
     return label, _merge(base, data)
 
 
+@functools.cache
+def _adapter(cls: Any) -> pydantic.TypeAdapter[Any]:
+    """pydantic's validator of cls, built once (building one generates its schema: ~12 ms)."""
+    return pydantic.TypeAdapter(cls)
+
+
 def _validate(cls: Any, data: Any, label: str, key: str) -> Any:
     """Validate data into cls (a dataclass or a tuple type), strict JSON semantics."""
     _reject_datetimes(data, label, key)
     try:
-        return pydantic.TypeAdapter(cls).validate_json(json.dumps(data), strict=True)
+        return _adapter(cls).validate_json(json.dumps(data), strict=True)
     except pydantic.ValidationError as exc:
         err = exc.errors()[0]
         inner = err.get("ctx", {}).get("error")
