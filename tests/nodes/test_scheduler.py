@@ -133,8 +133,9 @@ def test_reduce_timer_slack_without_prctl_returns_false(monkeypatch: pytest.Monk
 
 
 @pytest.mark.slow
-def test_deadlines_stay_on_the_grid_over_a_million_ticks() -> None:
-    n, start = 1_000_000, 12.345
+def test_deadlines_stay_on_the_grid_over_200_000_ticks() -> None:
+    # 200 s at 1 kHz: the sum of the periods is already ~20 000 ulps off (1 M ticks: 150 000)
+    n, start = 200_000, 12.345
     c = SteppedClock(start)
     sched = Scheduler(c, P)
     index, deadline, lateness, skipped = [], [], [], 0
