@@ -52,6 +52,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         action="store_true",
         help="no bridge and no recorder (no demo.rrd): only the CAN rig",
     )
+    p.add_argument(
+        "--no-screenshot",
+        action="store_true",
+        help="keep demo.rrd but draw no demo.png (a few seconds of CPU after the run)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -123,6 +128,7 @@ def _run(args: argparse.Namespace) -> int:
         result = run_demo(
             rig, data, run, args.bus, None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
+            screenshot=not args.no_screenshot,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code

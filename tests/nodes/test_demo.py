@@ -393,7 +393,7 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     by two gateways over zenoh; every reference they use crossed the hop."""
     proc = start_demo(
         tmp_path, "set-a", "--duration", "3", "--motors", "1", "--set", "network.gateway_hop=true",
-        *RIG,
+        "--no-screenshot", *RIG,
     )  # fmt: skip
     code, text = finish(proc)
     assert code == 0, text
@@ -416,6 +416,7 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     rejected = node["frames"]["rejected"]
     assert node["frames"]["accepted"] > 100 and set(rejected) <= {"stale", "skipped"}, rejected
     assert (tmp_path / "demo.rrd").stat().st_size > 0
+    assert not (tmp_path / "demo.png").exists()  # --no-screenshot
 
 
 def test_a_gateway_hop_needs_zenoh_and_the_simulated_bus(tmp_path: Path) -> None:
