@@ -244,6 +244,11 @@ def test_frames_cross_segments_both_ways_with_no_echo(net: Net) -> None:
         # waited behind another may win on b)
         assert sorted(map(key, got_b)) == sorted(map(key, local_a))
         # the payloads carry the frames in a's order with their receive times on segment a
+        # (the test's own subscriber may get them after gateway b did: wait for them)
+        deadline = time.monotonic() + 60
+        while sum(len(b.frames) for b in seen_a) < len(local_a):
+            assert time.monotonic() < deadline, f"{len(seen_a)} batches on zenoh"
+            time.sleep(0.05)
         frames_a = [f for b in seen_a for f in b.frames]
         assert [f.timestamp for f in frames_a] == [m.timestamp for m in local_a]
         assert [f.arbitration_id for f in frames_a] == [m.arbitration_id for m in local_a]
