@@ -232,13 +232,32 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     assert (star(n) == A).all()
 
 
+def last_emcy_reasons(log: Path) -> dict[int, int]:
+    """Per node: the reason of its last EMCY in the bus log so far (whole lines only)."""
+    last: dict[int, int] = {}
+    if log.exists():
+        for f in can.LogReader(log):
+            kind, node = ids.classify(f.arbitration_id)
+            if kind == ids.FrameKind.EMCY and node is not None and len(f.data) >= 4:
+                last[node] = f.data[3]
+    return last
+
+
 def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path) -> None:
-    # 12 s: the leader's end (its outputs written) and the followers' reference timeout fall
-    # well inside the run however loaded the host is; the run is not cut short by the test
-    proc = start_demo(tmp_path, "set-a", "--duration", "12", "--no-zenoh", "--motors", "2", *RIG)
+    # the run ends (SIGINT) once both followers' last EMCY is the reference timeout of their
+    # safe stop, as the bus log shows: no reference comes after that. 60 s is a hang guard
+    proc = start_demo(tmp_path, "set-a", "--duration", "60", "--no-zenoh", "--motors", "2", *RIG)
     pids = wait_started(tmp_path, proc)
     time.sleep(1.0)
     os.kill(pids["leader"], signal.SIGTERM)
+    deadline = time.monotonic() + 60
+    timeout = int(ids.EmcyReason.REFERENCE_TIMEOUT)
+    while proc.poll() is None and time.monotonic() < deadline:
+        reasons = last_emcy_reasons(tmp_path / "bus.log")
+        if all(reasons.get(i) == timeout for i in (1, 2)):
+            proc.send_signal(signal.SIGINT)
+            break
+        time.sleep(0.2)
     code, text = finish(proc)
     assert code != 0 and "leader died" in text
     s = json.loads((tmp_path / "summary.json").read_text())
