@@ -252,6 +252,9 @@ def test_bridge_and_recorder_run_over_mutual_tls(router: Router, tmp_path: Path)
     )
     _, data = scenario_file.load_raw("set-a")
     data = scenario_file.scale_followers(data, len(FOLLOWERS))
+    # the rig of the demo tests (tests/nodes/test_demo.py RIG): 250 Hz, a 0.5 s extrapolation
+    data["rates"] = {**data.get("rates", {}), "control_hz": 250}
+    data["network"] = {**data.get("network", {}), "extrapolate_s": 0.5}
     import tomli_w
 
     scen = tmp_path / "scenario.toml"
