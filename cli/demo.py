@@ -83,8 +83,6 @@ def _run(args: argparse.Namespace) -> int:
         check_output_dir,
         fail_usage,
     )
-    from canflock.nodes.demo import run_demo
-    from canflock.nodes.stop import Stop
     from canflock.rig import scenario_file
 
     console = Console(stderr=True)
@@ -115,6 +113,10 @@ def _run(args: argparse.Namespace) -> int:
         return fail_usage(UsageError(str(exc)))
     except (UsageError, ValueError) as exc:
         return fail_usage(UsageError(str(exc)))
+    # the rig's modules only now: a wrong option is answered without loading them (~1 s)
+    from canflock.nodes.demo import run_demo
+    from canflock.nodes.stop import Stop
+
     try:
         run.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

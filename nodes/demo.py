@@ -37,7 +37,6 @@ import tomli_w
 from canflock.nodes import runfolder
 from canflock.nodes.buslog import BusLog
 from canflock.nodes.clock import Clock, WallClock
-from canflock.nodes.summary import summarize_run
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
 from canflock.protocol.ids import Command, MotorStatus, NmtState
@@ -522,6 +521,8 @@ class Demo:
         result, run = self.result, self.plan.run
         summary = None
         if not result.missed_start:
+            from canflock.nodes.summary import summarize_run  # the lockstep simulator: numba
+
             summary = summarize_run(run, self.plan.rig, result.dead, ran)
             summary["emcy"] = result.emcy
             summary["missed_start"] = result.missed_start
