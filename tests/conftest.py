@@ -6,7 +6,9 @@ is none they are deselected, not skipped, and the summary says how to run them (
 adapter (``canflock.recording.vulkan``, the same look the snapshot takes): where there is
 none they are deselected too, and the summary says how to get one (mesa-vulkan-drivers).
 Tests marked ``netns`` (root, network namespaces: the multi-host rig) run only when asked
-for, with ``-m netns`` (``./dev test-host``, which CI runs).
+for, with ``-m netns`` (``./dev test-host``, which CI runs); so do the tests marked
+``campaign`` (the fault campaign on the real rig, a heavy part: ``-m campaign``, which CI runs
+beside the whole campaign).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ _WHY = {
     "viewer": f"rerun viewer tests deselected: no Vulkan adapter here ({vulkan.HINT})",
     "netns": "multi-host tests deselected: they need root and network namespaces; "
     "`./dev test-host` runs them",
+    "campaign": "fault-campaign tests deselected: they run the campaign on the real rig; "
+    "`pytest -m campaign` runs them (CI does, beside `canflock faults`)",
 }
 
 
@@ -44,8 +48,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         _deselect(config, items, "vcan")
     if not vulkan.available():
         _deselect(config, items, "viewer")
-    if "netns" not in (config.getoption("markexpr") or ""):  # only when asked for (-m netns)
-        _deselect(config, items, "netns")
+    for marker in ("netns", "campaign"):  # only when asked for (-m netns, -m campaign)
+        if marker not in (config.getoption("markexpr") or ""):
+            _deselect(config, items, marker)
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:

@@ -234,7 +234,7 @@ def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str],
     return done, rows
 
 
-@pytest.mark.slow
+@pytest.mark.campaign
 def test_campaign_on_the_real_rig(tmp_path: Path) -> None:
     """A frozen leader on the real rig: every kind of detection the supervisor's seat has,
     then every node recovers (the other faults, a full disk among them: the whole campaign,
