@@ -22,7 +22,7 @@ services:
               "--rig", "${RIG:-canflock}", "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
               "--wait-for", "bridge", "--wait-for", "recorder",
               "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}",
-              "--silent-after", "${SILENT_AFTER:-1}"]
+              "--silent-after", "${SILENT_AFTER:-5}"]
 
   leader:
     depends_on: !override [zenoh-router]

@@ -18,8 +18,10 @@
 #   ZENOH_PORT          the zenoh router's port (127.0.0.1)    17447
 #   SUPERVISE_DURATION  seconds the supervisor runs the rig    0 (until stopped)
 #   START_TIMEOUT       seconds to wait for every node         60
-#   SILENT_AFTER        seconds without a heartbeat before the 1 (10 heartbeats of the presets)
-#                       supervisor counts a node silent (exit 1)
+#   SILENT_AFTER        seconds without a heartbeat before the 5
+#                       supervisor counts a node silent (exit 1); the rig's 10 containers on
+#                       a quiet 2-core host showed gaps up to 1.45 s (the supervisor prints
+#                       every node's longest gap at the end)
 #
 # Set A has 4 followers (motor-1..4); a scenario with more needs more motor services.
 
@@ -60,7 +62,7 @@ services:
               "--rig", "${RIG:-canflock}", "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
               "--wait-for", "bridge", "--wait-for", "recorder",
               "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}",
-              "--silent-after", "${SILENT_AFTER:-1}"]
+              "--silent-after", "${SILENT_AFTER:-5}"]
     depends_on: [zenoh-router, broker]
 
   leader:
