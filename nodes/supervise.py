@@ -16,6 +16,7 @@ was interrupted before it started; 2 a bad scenario or option, or a bus that can
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,13 +56,18 @@ class SuperviseConfig:
 class Outcome:
     """What ``supervise`` saw."""
 
+    silent_s: float = math.inf  # a longer gap makes a node silent (SuperviseConfig.silent_s)
     started: bool = False
     missed_start: list[str] = field(default_factory=list)
-    silent: dict[str, float] = field(default_factory=dict)  # name -> longest silence, s
     gaps: dict[str, float] = field(default_factory=dict)  # name -> longest heartbeat gap, s
     ran_s: float = 0.0
     not_stopped: list[str] = field(default_factory=list)  # still beating after STOP
     interrupted: bool = False  # stopped before the start
+
+    @property
+    def silent(self) -> dict[str, float]:
+        """name -> longest silence (s) of the nodes whose gap was longer than ``silent_s``."""
+        return {name: gap for name, gap in self.gaps.items() if gap > self.silent_s}
 
     @property
     def exit_code(self) -> int:
@@ -119,7 +125,7 @@ def supervise(
     ``say(line)`` receives the progress and status lines; ``ready()`` (zenoh presence of
     other nodes) must hold too before the start. The nodes are sent STOP in every case, so
     none of them waits for a start that will not come."""
-    out = Outcome()
+    out = Outcome(silent_s=config.silent_s)
     watch = _Watch(sup, config, clock, say)
     if _wait_for_nodes(watch, stop, ready, out):
         sup.command(Command.START)
@@ -179,7 +185,6 @@ def _watch_run(watch: _Watch, stop: Callable[[], bool], out: Outcome) -> None:
             age = now - watch.last[node]
             out.gaps[name] = max(out.gaps.get(name, 0.0), age)
             if age > config.silent_s:
-                out.silent[name] = max(out.silent.get(name, 0.0), age)
                 if node not in silent:
                     silent.add(node)
                     watch.say(f"{name} went silent: no heartbeat for {age:.1f} s")

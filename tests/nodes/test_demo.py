@@ -27,6 +27,7 @@ from canflock.protocol.codec import codec
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
 from tests.nodes.sockets import LOOPBACK, _tree, open_sockets
+from tests.waiting import wait_for
 
 CLI = [sys.executable, "-m", "canflock.cli"]
 
@@ -250,14 +251,18 @@ def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path
     pids = wait_started(tmp_path, proc)
     time.sleep(1.0)
     os.kill(pids["leader"], signal.SIGTERM)
-    deadline = time.monotonic() + 60
     timeout = int(ids.EmcyReason.REFERENCE_TIMEOUT)
-    while proc.poll() is None and time.monotonic() < deadline:
+
+    def safe_stopped() -> bool:
         reasons = last_emcy_reasons(tmp_path / "bus.log")
-        if all(reasons.get(i) == timeout for i in (1, 2)):
+        return all(reasons.get(i) == timeout for i in (1, 2))
+
+    try:
+        # the log is read whole each time: a few times a second
+        wait_for(lambda: proc.poll() is not None or safe_stopped(), what="safe stops", every=0.2)
+    finally:
+        if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-            break
-        time.sleep(0.2)
     code, text = finish(proc)
     assert code != 0 and "leader died" in text
     s = json.loads((tmp_path / "summary.json").read_text())

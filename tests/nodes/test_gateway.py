@@ -26,6 +26,7 @@ from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.protocol import gateway as wire
 from canflock.protocol.gateway import Frame, PayloadError, decode, encode
 from canflock.sim_bus.url import open_bus
+from tests.waiting import wait_for
 
 CLI = [sys.executable, "-m", "canflock.cli"]
 
@@ -245,10 +246,7 @@ def test_frames_cross_segments_both_ways_with_no_echo(net: Net) -> None:
         assert sorted(map(key, got_b)) == sorted(map(key, local_a))
         # the payloads carry the frames in a's order with their receive times on segment a
         # (the test's own subscriber may get them after gateway b did: wait for them)
-        deadline = time.monotonic() + 60
-        while sum(len(b.frames) for b in seen_a) < len(local_a):
-            assert time.monotonic() < deadline, f"{len(seen_a)} batches on zenoh"
-            time.sleep(0.05)
+        wait_for(lambda: sum(len(b.frames) for b in seen_a) >= len(local_a), what="batches")
         frames_a = [f for b in seen_a for f in b.frames]
         assert [f.timestamp for f in frames_a] == [m.timestamp for m in local_a]
         assert [f.arbitration_id for f in frames_a] == [m.arbitration_id for m in local_a]

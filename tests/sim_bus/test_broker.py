@@ -17,17 +17,9 @@ import can
 import pytest
 
 from canflock.sim_bus.client import SimBus
+from tests.waiting import wait_for
 
 CLI = [sys.executable, "-m", "canflock.cli"]
-
-
-def wait_for(predicate: object, timeout: float = 60.0) -> None:
-    """Until ``predicate()``; the timeout only guards against a hang (never a timing check)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            raise TimeoutError("condition not met")
-        time.sleep(0.01)
 
 
 @pytest.fixture

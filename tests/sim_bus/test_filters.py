@@ -22,18 +22,11 @@ from hypothesis import strategies as st
 from canflock.sim_bus import wire
 from canflock.sim_bus.broker import EXT_KEY, ClientConn
 from canflock.sim_bus.client import MATCH_NOTHING, SimBus, broker_filters
+from tests.waiting import wait_for
 
 CLI = [sys.executable, "-m", "canflock.cli"]
 MOTOR = [{"can_id": 0x080, "can_mask": 0x7FF}, {"can_id": 0x020, "can_mask": 0x7FF}]
 SUPERVISOR = [{"can_id": 0x700, "can_mask": 0x700}, {"can_id": 0x080, "can_mask": 0x780}]
-
-
-def wait_for(predicate: object, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            raise TimeoutError("condition not met")
-        time.sleep(0.01)
 
 
 @pytest.fixture
