@@ -116,6 +116,7 @@ class Broker:
         self._next_state_check = 0.0
         self.stats = BrokerStats()
         self.clients: dict[int, ClientConn] = {}
+        self._leaving: set[int] = set()  # model nodes of closed clients, until their queue is sent
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
         if path.exists() or path.is_socket():
             self._claim_stale(path)
@@ -150,6 +151,8 @@ class Broker:
     def step(self, max_wait_s: float = IDLE_WAKE_S) -> None:
         """One turn: decide the bus up to now, push deliveries, wait for input, read it."""
         self._route(self.model.advance_frames(self.clock()))
+        if self._leaving:
+            self._remove_left()
         self._flush_all()
         nxt = self.model.next_event_s()
         wait = max_wait_s if nxt is None else min(max_wait_s, max(0.0, nxt - self.clock()))
@@ -194,17 +197,34 @@ class Broker:
         else:
             self.stats.clients_gone += 1
         if conn.index is not None:
-            self.model.remove_node(conn.index)
+            self._leave(conn.index, keep_queue=not garbage)
         with contextlib.suppress(OSError):
             conn.sock.close()
         self.clients.pop(fd, None)
+
+    def _leave(self, index: int, keep_queue: bool) -> None:
+        """A client is gone. Its frames already accepted still go out, as a SocketCAN socket's
+        queued frames are sent after it closes: its model node leaves once its queue is empty
+        (a garbage client's at once)."""
+        node = self.model.nodes.get(index)
+        if keep_queue and node is not None and node.queue:
+            self._leaving.add(index)
+        else:
+            self.model.remove_node(index)
+
+    def _remove_left(self) -> None:
+        for index in list(self._leaving):
+            node = self.model.nodes.get(index)
+            if node is None or not node.queue or node.bus_off_until is not None:
+                self._leaving.discard(index)
+                self.model.remove_node(index)
 
     def _reap_closed(self) -> None:
         for fd, conn in list(self.clients.items()):
             if conn.sock.fileno() < 0:
                 self.clients.pop(fd, None)
                 if conn.index is not None:
-                    self.model.remove_node(conn.index)
+                    self._leave(conn.index, keep_queue=True)
 
     def _read(self, conn: ClientConn) -> None:
         try:

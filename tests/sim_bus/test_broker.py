@@ -123,6 +123,27 @@ def test_a_client_killed_mid_stream_is_removed(broker: subprocess.Popen[str]) ->
             victim.kill()
 
 
+def test_frames_a_client_sent_before_closing_all_go_out(broker: subprocess.Popen[str]) -> None:
+    """As with a SocketCAN socket, a frame accepted by send() is on the bus even when its
+    sender closes right after: the broker keeps the leaving node until its queue is empty."""
+    observer = join("observer")
+    sender = join("sender")
+    try:
+        sent = [
+            can.Message(arbitration_id=0x300 + k, data=bytes([k] * 8), is_extended_id=False)
+            for k in range(50)
+        ]
+        for m in sent:
+            sender.send(m)
+        sender.shutdown()
+        got: list[can.Message] = []
+        while len(got) < len(sent) and (m := observer.recv(5.0)) is not None:  # 5 s: a hang guard
+            got.append(m)
+        assert [m.arbitration_id for m in got] == [m.arbitration_id for m in sent]
+    finally:
+        observer.shutdown()
+
+
 def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) -> None:
     a, b = join("a"), join("b")
     try:
