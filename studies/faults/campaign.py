@@ -350,6 +350,7 @@ class Watch:
         self._next_monitor = 0.0
         self._error_frames: int | None = None
         self._states: dict[str, str] = {}
+        self._sent_at = 0.0  # when the first step's action was sent
 
     def _event(self, t: float, kind: str) -> None:
         with self._lock:
@@ -471,6 +472,7 @@ class Watch:
                 self._event(seen[0], f"heartbeat back:{c.name}")
 
     def _play(self, ctx: RunContext, step: Step, now: float) -> None:
+        sent = now
         try:
             self._act(ctx, step)
         except Exception as exc:  # the campaign reports it; the run goes on
@@ -479,7 +481,14 @@ class Watch:
             now = ctx.now()
         if self.obs.injected_at is None:
             self.obs.injected_at = now
+            self._sent_at = sent
         elif step is self.fault.steps[-1]:
+            if step.action == "none":
+                # the fault ends on its own (a bus-off's recovery timer, started when the
+                # broker took the request): at its scheduled offset from the request, not
+                # when this loop, perhaps late on a loaded host, got here; what came back in
+                # between is then counted
+                now = self._sent_at + step.at_s - self.fault.steps[0].at_s
             self.obs.restored_at = now
 
     def _act(self, ctx: RunContext, step: Step) -> None:

@@ -159,6 +159,30 @@ def test_the_heartbeat_consumer_declares_loss_after_its_periods_and_sees_the_ret
     assert len(w.obs.events) == 5  # each once
 
 
+def test_a_fault_that_ends_on_its_own_ends_at_its_time_even_when_the_watch_is_late() -> None:
+    # a bus-off that the broker lifts 0.8 s after the request; the leader beats again from
+    # 1.85 s, every 0.1 s; the watch's loop stalls from 1.78 s to 1.96 s (a loaded host), and
+    # its first pass after the stall sees the newest beat, 1.95 s
+    steps = (Step(1.0, "bus_off", "leader", 0.8), Step(1.8, "none"))
+    fault = Fault("f", "f", steps, (), "all_recover", duration_s=3.0)
+    w, ctx = Watch(fault), FakeCtx()
+    ctx.sup.bus.control = lambda request: {"op": request["op"], "ok": True, "bus": {}}
+    w.started(ctx)  # type: ignore[arg-type]
+    t0 = ctx.t
+    for k in range(150):
+        t = round(k * 0.02, 6)
+        if t < 1.0 or t >= 1.85:
+            ctx.sup.seen[0] = (t0 + t - t % 0.1 + (0.05 if t >= 1.85 else 0.0), 5, 0)
+        if 1.78 < t < 1.95:
+            continue  # the loop is late: no pass
+        ctx.t = t0 + t
+        w.tick(ctx)  # type: ignore[arg-type]
+    assert w.obs.injected_at == pytest.approx(t0 + 1.0)
+    assert w.obs.restored_at == pytest.approx(t0 + 1.8)  # not 1.96, when the loop got there
+    back = w.obs.first("heartbeat back:leader", w.obs.restored_at)
+    assert back is not None and back - t0 == pytest.approx(1.95)
+
+
 def test_the_bus_monitor_sees_error_frames_and_node_states_once_each() -> None:
     steps = (Step(0.5, "bus_faults", arg={"error_rate": 0.3}),)
     fault = Fault("f", "f", steps, (), "all_recover", duration_s=2.0)
