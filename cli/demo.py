@@ -57,6 +57,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         action="store_true",
         help="keep demo.rrd but draw no demo.png (a few seconds of CPU after the run)",
     )
+    p.add_argument(
+        "--launch",
+        choices=("fork", "exec"),
+        default="fork",
+        help="how the processes start: fork (default) from a fork server that imported the "
+        "nodes' modules and kernels once (a node starts in ~0.1 s of CPU), or exec, each a new "
+        "interpreter (1-2 s of CPU each); the same processes, logs and signals either way",
+    )
     p.set_defaults(func=_run)
 
 
@@ -130,7 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         result = run_demo(
             rig, data, run, args.bus, None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
-            screenshot=not args.no_screenshot,
+            screenshot=not args.no_screenshot, launch=args.launch,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code

@@ -1,13 +1,15 @@
 """Every numba kernel of the project compiled (or loaded from numba's cache) at once:
-``compile_kernels``, run by ``python -m canflock.rig.warm`` and the VM runner."""
+``compile_kernels``, run by ``python -m canflock.rig.warm`` and the VM runner; and those of a
+node process alone: ``node_kernels``, which the rig's fork server loads before it forks the
+nodes (``canflock.nodes.launch``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from canflock.control.codes import N_MEMORY
 from canflock.control.controllers import outputs
-from canflock.control.kernel import apf_force, law_one
+from canflock.control.kernel import apf_force
+from canflock.control.law import Law
 from canflock.control.netsim import ideal_views, simulate_network
 from canflock.control.plant_runner import PlantRunner
 from canflock.control.scenario import Scenario
@@ -24,11 +26,18 @@ def compile_kernels(scenario: Scenario) -> None:
     s = scenario
     short = s.replace(duration_s=2 * s.dt)
     robustness(simulate(short))
-    PlantRunner(s, 1).advance(0.0, 0)
-    ctrl = s.controller
-    adj = np.ascontiguousarray(ctrl.graph(s.adjacency))
+    node_kernels(s)
     theta, omega = np.zeros(s.n + 1), np.zeros(s.n + 1)
-    law_one(ctrl.code, ctrl.pack(), adj, 1, theta, omega, np.zeros((s.n, N_MEMORY)), s.dt)
-    outputs(ctrl, s.adjacency, theta, omega)
+    outputs(s.controller, s.adjacency, theta, omega)
     simulate_network(short, ideal_views(short), stop_gain=20.0)
     apf_force(0.0, 1.0, 1.0, 0.5, 1.0, True)
+
+
+def node_kernels(scenario: Scenario) -> None:
+    """Compile (or load from numba's cache) the kernels a node process runs: the plant step
+    and the one-follower law, each called once on copies, as the nodes' own warm-ups call
+    them. No parallel kernel runs, so no worker thread is started: a process may fork after
+    this."""
+    s = scenario
+    PlantRunner(s, 1).warm_up()
+    Law(s.controller, s.adjacency, s.n, s.dt).warm_up(1, np.zeros(s.n + 1), np.zeros(s.n + 1))

@@ -4,7 +4,8 @@
    the same rig.
 2. Starts the simulated bus broker (default; it logs the whole bus in candump format) or uses
    the given bus URL (SocketCAN: the supervisor logs the bus itself).
-3. Starts the leader and every motor with ``subprocess`` (never fork), joins the bus itself
+3. Starts the leader and every motor (``canflock.nodes.launch``: forked from a fork server
+   that imported the nodes' modules once, or each a new interpreter), joins the bus itself
    (as the ``Supervisor`` node), and waits for every node's heartbeat before it sends the
    start command.
 4. Runs for the duration or until Ctrl-C/SIGTERM with a live status line; a node that dies
@@ -24,7 +25,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,13 +37,13 @@ import tomli_w
 from canflock.nodes import runfolder
 from canflock.nodes.buslog import BusLog
 from canflock.nodes.clock import Clock, WallClock
+from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
 from canflock.protocol.ids import Command, MotorStatus, NmtState
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import bus_time
 
-CLI = [sys.executable, "-m", "canflock.cli"]
 START_POLL_S = 0.05  # the start-up loop: heartbeats and presence
 RUN_POLL_S = 0.02  # the run loop: heartbeats, EMCY, hooks, status
 STOP_WAIT_S = 5.0  # after STOP: how long the nodes have to exit on their own
@@ -58,7 +58,7 @@ class Child:
 
     name: str
     node_id: int
-    proc: subprocess.Popen[bytes]
+    proc: NodeProcess
     log: IO[bytes]
     argv: list[str] = field(default_factory=list)
     heartbeat_seen: float | None = None
@@ -122,7 +122,7 @@ class RunContext:
             if c.name == name:
                 if c.proc.poll() is None:
                     raise RuntimeError(f"{name} is still running")
-                c.proc = subprocess.Popen([*CLI, *c.argv], stdout=c.log, stderr=subprocess.STDOUT)
+                c.proc = self.services.launcher.start(c.argv, c.log)
                 c.exit_code = None
                 return
         self.services.restart(name, self.logs)
@@ -140,20 +140,21 @@ def write_scenario(run: Path, data: dict[str, Any]) -> Path:
 class Services:
     """The processes that are not CAN nodes: zenoh router, bus broker, bridge, recorder."""
 
-    procs: dict[str, tuple[subprocess.Popen[bytes], IO[bytes]]] = field(default_factory=dict)
+    launcher: Launcher
+    procs: dict[str, tuple[NodeProcess, IO[bytes]]] = field(default_factory=dict)
     argv: dict[str, list[str]] = field(default_factory=dict)
     zenoh: Any = None  # the supervisor's own zenoh session
     token: Any = None
 
-    def start(self, name: str, argv: list[str], logs: Path) -> subprocess.Popen[bytes]:
+    def start(self, name: str, argv: list[str], logs: Path) -> NodeProcess:
         """Start (or, after it ended, restart: its log goes on) the service ``name``."""
         log = (logs / f"{name}.log").open("ab")
-        proc = subprocess.Popen([*CLI, *argv], stdout=log, stderr=subprocess.STDOUT)
+        proc = self.launcher.start(argv, log)
         self.procs[name] = (proc, log)
         self.argv[name] = argv
         return proc
 
-    def restart(self, name: str, logs: Path) -> subprocess.Popen[bytes]:
+    def restart(self, name: str, logs: Path) -> NodeProcess:
         """Start ``name`` again with its arguments (it must have ended)."""
         proc, log = self.procs.pop(name)
         if proc.poll() is None:
@@ -251,18 +252,23 @@ def run_demo(
     hooks: RunHooks | None = None,
     screenshot: bool = True,
     clock: Clock | None = None,
+    launch: Mode = "fork",
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
     too (demo.rrd, and with ``screenshot`` demo.png, in the run folder); ``view`` ("spawn" or a
     viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
-    wall clock by default)."""
+    wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``)."""
     plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view)  # before anything is written
+    launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
     (run / "logs").mkdir(exist_ok=True)
-    demo = Demo(plan, write_scenario(run, data), clock or WallClock(spin_s=0.0), status, stop_flag)
+    demo = Demo(
+        plan, write_scenario(run, data), clock or WallClock(spin_s=0.0), status, stop_flag,
+        launcher,
+    )  # fmt: skip
     try:
         demo.start_services()
         demo.join()
@@ -291,12 +297,13 @@ class Demo:
         clock: Clock,
         status: Callable[[str], Any] | None,
         stop_flag: Callable[[], bool] | None,
+        launcher: Launcher,
     ) -> None:
         self.plan, self.scenario, self.clock = plan, str(scenario_path), clock
         self.status, self.stop_flag = status, stop_flag
         self.logs = plan.run / "logs"
         self.children: list[Child] = []
-        self.services = Services()
+        self.services = Services(launcher)
         self.writer: BusLog | None = None
         self.result = DemoResult(1, plan.run, None)
         self.endpoint = ""
@@ -382,7 +389,7 @@ class Demo:
         ]
         for name, node_id, argv in spec:
             log = (self.logs / f"{name}.log").open("ab")
-            proc = subprocess.Popen([*CLI, *argv], stdout=log, stderr=subprocess.STDOUT)
+            proc = self.services.launcher.start(argv, log)
             self.children.append(Child(name, node_id, proc, log, argv))
         pids = {c.name: c.proc.pid for c in self.children}
         pids |= {name: proc.pid for name, (proc, _) in self.services.procs.items()}
@@ -550,7 +557,7 @@ class Demo:
         self.services.close()
 
 
-def _alive(proc: subprocess.Popen[bytes] | None) -> Callable[[], bool] | None:
+def _alive(proc: NodeProcess | None) -> Callable[[], bool] | None:
     """Whether a broker we started still runs (None: no broker of ours)."""
     if proc is None:
         return None

@@ -24,7 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     "recording": {"protocol", "numpy", "rerun", "pyarrow", "matplotlib"},
     "nodes": {
         "protocol", "control", "sim_bus", "rig", "recording",
-        "can", "numpy", "zenoh", "rerun", "tomli_w",
+        "can", "numpy", "zenoh", "rerun", "tomli_w", "setproctitle",
     },
     "studies": {
         "protocol", "control", "sim_bus", "rig", "recording", "nodes", "host",

@@ -101,6 +101,7 @@ class NormalRun:
     run_dir: Path  # the simulated bus's run directory
     listening: list[tuple[str, str]]  # (protocol, address) of the rig's network sockets
     unix: list[str]  # the rig's listening Unix sockets
+    unix_dirs: dict[str, tuple[int, int]]  # their directories: (owner, mode), while it ran
 
 
 @pytest.fixture(scope="module")
@@ -117,11 +118,13 @@ def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[NormalRun]:
         listening, unix = open_sockets(
             _tree(proc.pid) | {v for v in pids.values() if isinstance(v, int)}
         )
+        dirs = {str(Path(u).parent) for u in unix if not u.startswith("@")}
+        unix_dirs = {d: (os.stat(d).st_uid, stat.S_IMODE(os.stat(d).st_mode)) for d in dirs}
         time.sleep(4.0)  # the run: any length does; it converges within a second
     finally:
         proc.send_signal(signal.SIGINT)
     code, text = finish(proc)
-    yield NormalRun(out, code, text, run_dir, listening, unix)
+    yield NormalRun(out, code, text, run_dir, listening, unix, unix_dirs)
 
 
 @NORMAL_RUN
@@ -363,16 +366,19 @@ def test_a_running_rig_listens_on_loopback_and_private_unix_sockets_only(
     normal_run: NormalRun,
 ) -> None:
     """Nothing listens beyond loopback: the sockets of the running rig (zenoh router, broker,
-    bridge, recorder, leader and motors), read from /proc while it ran."""
+    bridge, recorder, leader and motors), read from /proc while it ran. Its Unix sockets are
+    the broker's, in the rig's run directory, and the fork server's, in a directory of its
+    own; both directories are the owner's alone."""
     assert normal_run.listening, "the zenoh router should listen (on loopback)"
     assert all(addr in LOOPBACK for _, addr in normal_run.listening), normal_run.listening
     assert normal_run.unix, "the bus broker should listen on its Unix socket"
-    for path in normal_run.unix:
-        if path.startswith("@"):
-            continue  # abstract sockets of libraries (none expected; they are not files)
-        assert Path(path).is_relative_to(normal_run.run_dir), path
-    mode = stat.S_IMODE(normal_run.run_dir.stat().st_mode)
-    assert mode & 0o077 == 0, oct(mode)  # the run directory is the owner's alone
+    files = [Path(p) for p in normal_run.unix if not p.startswith("@")]  # no abstract ones
+    assert len(files) == len(normal_run.unix), normal_run.unix
+    assert any(p.is_relative_to(normal_run.run_dir) for p in files), files  # the broker's
+    for path in files:
+        assert path.is_relative_to(normal_run.run_dir) or path.parent.name.startswith("pymp-")
+        owner, mode = normal_run.unix_dirs[str(path.parent)]
+        assert owner == os.getuid() and mode & 0o077 == 0, (path, oct(mode))
 
 
 def test_a_wrong_scenario_starts_nothing(tmp_path: Path) -> None:

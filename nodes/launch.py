@@ -1,0 +1,159 @@
+"""How the rig starts its processes: ``Launcher(mode).start(argv, log)`` runs
+``canflock <argv>`` as a process of its own, its stdout and stderr in ``log``.
+
+Two modes, the same processes, arguments, logs, exit codes and signals:
+
+- ``fork`` (the default): a fork server (python's ``multiprocessing`` "forkserver" start
+  method) is started once, imports what the node processes import (``canflock.nodes.preload``:
+  numpy, python-can, numba with the nodes' kernels loaded, pydantic's scenario models, zenoh,
+  rerun) and forks every node from that state. It is itself started by fork and exec, so
+  nothing of the caller (its threads, its zenoh session, its bus) reaches a node, and it forks
+  before any thread of its own has started. A node then starts in about 0.1 s of CPU instead
+  of 1-2 s: the imports and numba's cache are not read again by every process.
+- ``exec``: every process is a new interpreter (``python -m canflock.cli <argv>``), as a
+  shell would start it.
+
+Either way a process shows ``python -m canflock.cli <argv>`` in ``ps`` (a forked one through
+``setproctitle``: its ``/proc/<pid>/cmdline`` is that line as one string), runs in the
+caller's working directory with the caller's environment as it is at ``start``, gets SIGINT
+and SIGTERM like any process, and is waited for with the ``subprocess.Popen`` methods the rig
+uses (``NodeProcess``).
+
+A module a node reads its environment with at import time (numba's ``NUMBA_*``) reads the
+fork server's, which is the caller's when the server was started.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+import multiprocessing.forkserver
+import os
+import runpy
+import shlex
+import signal
+import subprocess
+import sys
+from typing import IO, Literal, Protocol
+
+MODES = ("fork", "exec")
+Mode = Literal["fork", "exec"]
+PRELOAD = "canflock.nodes.preload"
+
+
+class NodeProcess(Protocol):
+    """What the rig does with a process it started (``subprocess.Popen`` has all of it)."""
+
+    @property
+    def pid(self) -> int: ...
+
+    @property
+    def returncode(self) -> int | None: ...
+
+    def poll(self) -> int | None: ...
+
+    def wait(self, timeout: float | None = None) -> int: ...
+
+    def send_signal(self, sig: int) -> None: ...
+
+    def kill(self) -> None: ...
+
+
+def command(argv: list[str]) -> list[str]:
+    """The command line of ``canflock <argv>`` as the rig starts it."""
+    return [sys.executable, "-m", "canflock.cli", *argv]
+
+
+class Launcher:
+    """Starts ``canflock <argv>`` processes in ``mode`` (see the module docstring)."""
+
+    def __init__(self, mode: Mode = "fork") -> None:
+        if mode not in MODES:
+            raise ValueError(f"launch mode {mode!r}: one of {', '.join(MODES)}")
+        self.mode = mode
+        if mode == "fork":
+            self._ctx = multiprocessing.get_context("forkserver")
+            # start it now: it imports while the caller gets on with its own start-up
+            multiprocessing.forkserver.set_forkserver_preload([PRELOAD])
+            multiprocessing.forkserver.ensure_running()
+
+    def start(self, argv: list[str], log: IO[bytes]) -> NodeProcess:
+        """Start ``canflock <argv>``, stdout and stderr appended to ``log`` (a file opened by
+        name)."""
+        if self.mode == "exec":
+            return subprocess.Popen(command(argv), stdout=log, stderr=subprocess.STDOUT)
+        log.flush()
+        proc = self._ctx.Process(
+            target=_child,
+            args=(argv, str(log.name), dict(os.environ)),
+            name=shlex.join(argv[:1]),
+            daemon=True,  # the caller's exit terminates what it left running
+        )
+        proc.start()
+        return ForkedProcess(proc, argv)
+
+
+class ForkedProcess:
+    """A node forked by the fork server, with ``subprocess.Popen``'s methods."""
+
+    def __init__(self, proc: multiprocessing.process.BaseProcess, argv: list[str]) -> None:
+        self._proc = proc
+        self.args = command(argv)
+
+    @property
+    def pid(self) -> int:
+        pid = self._proc.pid
+        assert pid is not None, "started in __init__"
+        return pid
+
+    @property
+    def returncode(self) -> int | None:
+        """The exit code; -N for the signal N that ended it; None while it runs."""
+        return self._proc.exitcode
+
+    def poll(self) -> int | None:
+        return self._proc.exitcode
+
+    def wait(self, timeout: float | None = None) -> int:
+        self._proc.join(timeout)
+        code = self._proc.exitcode
+        if code is None:
+            raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self._proc.exitcode is None:
+            os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _child(argv: list[str], log_path: str, env: dict[str, str]) -> None:
+    """In the forked process: become ``python -m canflock.cli <argv>``."""
+    import setproctitle  # first: it finds the room for the title in the original environment
+
+    setproctitle.setproctitle(shlex.join(command(argv)))
+    os.environ.clear()
+    os.environ.update(env)
+    fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    # as an interpreter started with its output in a file: stdout block-buffered, stderr
+    # line-buffered
+    text = {"encoding": "utf-8", "errors": "backslashreplace", "closefd": False}
+    sys.stdout = open(1, "w", **text)  # type: ignore[call-overload]  # noqa: SIM115
+    sys.stderr = open(2, "w", buffering=1, **text)  # type: ignore[call-overload]  # noqa: SIM115
+    sys.argv = ["canflock", *argv]
+    try:
+        runpy.run_module("canflock.cli", run_name="__main__", alter_sys=True)
+    finally:
+        # what an interpreter does as it exits (multiprocessing's child skips it): rerun's
+        # and numba's exit handlers, the streams flushed
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()

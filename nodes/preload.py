@@ -1,0 +1,42 @@
+"""What the rig's fork server holds before it forks a node (``canflock.nodes.launch``).
+
+The fork server imports this module once, and nothing else imports it: importing it IS the
+preload. It imports the modules of the processes the rig starts (the leader, the motors, the
+bridge, the gateways, the broker, the zenoh router: numpy, python-can, numba, pydantic's
+scenario models, zenoh) and loads the nodes' numba kernels (plant step, one-follower law) from
+numba's cache, compiling them once if the cache is cold. It opens no bus, no session and no
+file, and starts no thread of its own, so the forked processes begin clean. (numpy's OpenBLAS
+keeps a worker thread; OpenBLAS stops it for a fork.)
+
+Not rerun: importing it starts a tokio runtime and jemalloc's background thread, which a fork
+would leave half there in every node. The recorder imports it itself, after the fork.
+
+A failure here is printed and the server goes on: each node then imports and compiles what
+it needs itself, as with ``--launch exec``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def _preload() -> None:
+    import zenoh  # noqa: F401  (no thread until a session opens)
+
+    import canflock.nodes.bridge
+    import canflock.nodes.broker
+    import canflock.nodes.gateway
+    import canflock.nodes.leader
+    import canflock.nodes.motor
+    import canflock.nodes.router  # noqa: F401
+    from canflock.control.warmup import node_kernels
+    from canflock.rig.scenario_file import load_rig
+
+    node_kernels(load_rig("set-a").scenario)
+
+
+try:
+    _preload()
+except Exception as exc:  # the nodes still start, each on its own imports
+    why = f"{type(exc).__name__}: {exc}"
+    print(f"canflock: the fork server's preload failed: {why}", file=sys.stderr)
