@@ -8,9 +8,10 @@ reference latency p50/p99 on the simulated bus (targets 200 us / 1 ms), frames l
 and the hypervisor's steal time, which these machines show under load. With --followers
 8 16 it repeats at those counts and says what breaks first. The demo runs with its zenoh
 services (router, bridge, recorder: their CPU is reported); --compare-no-zenoh repeats each rig
-without them, to show what they cost the motors.
+without them, to show what they cost the motors. --launch fork exec runs each rig with both
+ways of starting the processes (``canflock demo --launch``), one after the other.
 
-    .venv/bin/python bench/bench_rig.py [--seconds 30] [--followers 4 8 16]
+    .venv/bin/python bench/bench_rig.py [--seconds 30] [--followers 4 8 16] [--launch fork exec]
 """
 
 from __future__ import annotations
@@ -76,7 +77,9 @@ def measure_cpu(run: Path, seconds: float, out: dict[str, Any]) -> None:
     out["steal"] = d[7] / sum(d) if sum(d) else float("nan")
 
 
-def run_rig(followers: int, seconds: float, zenoh: bool = True) -> dict[str, Any]:
+def run_rig(
+    followers: int, seconds: float, zenoh: bool = True, launch: str = "fork"
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "run"
         bare = subprocess.Popen(
@@ -97,6 +100,8 @@ def run_rig(followers: int, seconds: float, zenoh: bool = True) -> dict[str, Any
                 "--out",
                 str(run),
                 *([] if zenoh else ["--no-zenoh"]),
+                "--launch",
+                launch,
             ],
             capture_output=True,
             text=True,
@@ -113,6 +118,7 @@ def run_rig(followers: int, seconds: float, zenoh: bool = True) -> dict[str, Any
         return {
             "followers": followers,
             "zenoh": zenoh,
+            "launch": launch,
             "exit": demo.returncode,
             "summary": summary,
             "baseline": baseline,
@@ -124,7 +130,8 @@ def run_rig(followers: int, seconds: float, zenoh: bool = True) -> dict[str, Any
 def report(r: dict[str, Any]) -> list[str]:
     s, base = r["summary"], r["baseline"]
     lines = [
-        f"== {r['followers']} followers{'' if r['zenoh'] else ' (--no-zenoh)'}: demo exit "
+        f"== {r['followers']} followers{'' if r['zenoh'] else ' (--no-zenoh)'}, --launch "
+        f"{r['launch']}: demo exit "
         f"{r['exit']}, host steal "
         f"{100 * r.get('steal', float('nan')):.0f} %; bare loop (baseline, same run): "
         f"p50 {base['p50'] * 1e6:.0f} us, p99 {base['p99'] * 1e6:.0f} us, max "
@@ -192,11 +199,19 @@ def main() -> int:
         action="store_true",
         help="also run each rig without bridge, recorder and router (what they cost)",
     )
+    ap.add_argument(
+        "--launch",
+        nargs="+",
+        choices=("fork", "exec"),
+        default=["fork"],
+        help="how the demo starts its processes (each given one is run)",
+    )
     args = ap.parse_args()
     for n in args.followers:
         for zenoh in (True, False) if args.compare_no_zenoh else (True,):
-            for line in report(run_rig(n, args.seconds, zenoh)):
-                print(line, flush=True)
+            for launch in args.launch:
+                for line in report(run_rig(n, args.seconds, zenoh, launch)):
+                    print(line, flush=True)
     return 0
 
 

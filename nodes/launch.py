@@ -26,6 +26,7 @@ fork server's, which is the caller's when the server was started.
 from __future__ import annotations
 
 import atexit
+import io
 import multiprocessing
 import multiprocessing.forkserver
 import os
@@ -132,6 +133,19 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
+def _stdio(fd: int, unbuffered: bool, line: bool) -> io.TextIOWrapper:
+    """The text stream an interpreter makes for ``fd`` when it is a file: block-buffered (stderr
+    line-buffered), or written through with PYTHONUNBUFFERED / -u."""
+    raw = io.FileIO(fd, "w", closefd=False)
+    return io.TextIOWrapper(
+        raw if unbuffered else io.BufferedWriter(raw),
+        encoding="utf-8",
+        errors="backslashreplace",
+        line_buffering=line,
+        write_through=unbuffered,
+    )
+
+
 def _child(argv: list[str], log_path: str, env: dict[str, str]) -> None:
     """In the forked process: become ``python -m canflock.cli <argv>``."""
     import setproctitle  # first: it finds the room for the title in the original environment
@@ -143,11 +157,9 @@ def _child(argv: list[str], log_path: str, env: dict[str, str]) -> None:
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
-    # as an interpreter started with its output in a file: stdout block-buffered, stderr
-    # line-buffered
-    text = {"encoding": "utf-8", "errors": "backslashreplace", "closefd": False}
-    sys.stdout = open(1, "w", **text)  # type: ignore[call-overload]  # noqa: SIM115
-    sys.stderr = open(2, "w", buffering=1, **text)  # type: ignore[call-overload]  # noqa: SIM115
+    unbuffered = bool(env.get("PYTHONUNBUFFERED")) or bool(sys.flags.unbuffered)
+    sys.stdout = _stdio(1, unbuffered, line=False)
+    sys.stderr = _stdio(2, unbuffered, line=True)
     sys.argv = ["canflock", *argv]
     try:
         runpy.run_module("canflock.cli", run_name="__main__", alter_sys=True)
