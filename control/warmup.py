@@ -15,22 +15,31 @@ from canflock.control.plant_runner import PlantRunner
 from canflock.control.scenario import Scenario
 from canflock.control.simulate import robustness, simulate
 
+#: the kernels in two parts that two processes can compile at once on a fresh machine: the
+#: batch simulator (parallel; about two thirds of a cold compile) and all the others
+PARTS = ("batch", "others")
 
-def compile_kernels(scenario: Scenario) -> None:
+
+def compile_kernels(scenario: Scenario, parts: tuple[str, ...] = PARTS) -> None:
     """Compile (or load from numba's cache) every kernel of the project, with the argument
-    types a run of ``scenario`` gives them: the batch simulator, the plant step of a follower,
-    the one-follower and all-followers control laws, the virtual network engine, the
-    robustness check's APF part and the APF force. For a cache warmed ahead of time, e.g. for
-    a VM whose CPU differs from this one, or once before the test suite's workers start."""
-
+    types a run of ``scenario`` gives them: the batch simulator and the robustness check's APF
+    part ("batch"); the plant step of a follower, the one-follower and all-followers control
+    laws, the virtual network engine and the APF force ("others"). For a cache warmed ahead of
+    time, e.g. for a VM whose CPU differs from this one, or once before the test suite's
+    workers start."""
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        raise ValueError(f"no kernel part {sorted(unknown)[0]!r} (parts: {', '.join(PARTS)})")
     s = scenario
     short = s.replace(duration_s=2 * s.dt)
-    robustness(simulate(short))
-    node_kernels(s)
-    theta, omega = np.zeros(s.n + 1), np.zeros(s.n + 1)
-    outputs(s.controller, s.adjacency, theta, omega)
-    simulate_network(short, ideal_views(short), stop_gain=20.0)
-    apf_force(0.0, 1.0, 1.0, 0.5, 1.0, True)
+    if "batch" in parts:
+        robustness(simulate(short))
+    if "others" in parts:
+        node_kernels(s)
+        theta, omega = np.zeros(s.n + 1), np.zeros(s.n + 1)
+        outputs(s.controller, s.adjacency, theta, omega)
+        simulate_network(short, ideal_views(short), stop_gain=20.0)
+        apf_force(0.0, 1.0, 1.0, 0.5, 1.0, True)
 
 
 def node_kernels(scenario: Scenario) -> None:

@@ -6,7 +6,9 @@ import pytest
 from numba.core.registry import CPUDispatcher
 
 from canflock.control import kernel
+from canflock.control.warmup import compile_kernels
 from canflock.rig import warm
+from canflock.rig.scenario_file import load_rig
 
 # the kernels canflock and its tests call from Python: each is an entry of numba's cache
 ENTRIES = {
@@ -31,9 +33,16 @@ def test_every_kernel_called_from_python_is_compiled() -> None:
     assert not_inlined <= ENTRIES | CALLEES
 
 
-@pytest.mark.parametrize("argv", [["-h"], ["a", "b"], ["no-such-preset"]])
+@pytest.mark.parametrize("argv", [["a", "b"], ["no-such-preset"], ["--part", "all"]])
 def test_bad_arguments_exit_2_with_a_message(
     argv: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert warm.main(argv) == 2
     assert "canflock.rig.warm" in capsys.readouterr().err
+
+
+def test_help_and_the_parts(capsys: pytest.CaptureFixture[str]) -> None:
+    assert warm.main(["-h"]) == 0
+    assert "--part {batch,others}" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="no kernel part 'all'"):
+        compile_kernels(load_rig("set-a").scenario, ("all",))
