@@ -135,7 +135,8 @@ class ForkedProcess:
 
 def _stdio(fd: int, unbuffered: bool, line: bool) -> io.TextIOWrapper:
     """The text stream an interpreter makes for ``fd`` when it is a file: block-buffered (stderr
-    line-buffered), or written through with PYTHONUNBUFFERED / -u."""
+    line-buffered), or written through with PYTHONUNBUFFERED (the variable: python's -u cannot
+    be read back)."""
     raw = io.FileIO(fd, "w", closefd=False)
     return io.TextIOWrapper(
         raw if unbuffered else io.BufferedWriter(raw),
@@ -157,7 +158,7 @@ def _child(argv: list[str], log_path: str, env: dict[str, str]) -> None:
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
-    unbuffered = bool(env.get("PYTHONUNBUFFERED")) or bool(sys.flags.unbuffered)
+    unbuffered = bool(env.get("PYTHONUNBUFFERED"))
     sys.stdout = _stdio(1, unbuffered, line=False)
     sys.stderr = _stdio(2, unbuffered, line=True)
     sys.argv = ["canflock", *argv]

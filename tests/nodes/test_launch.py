@@ -43,10 +43,16 @@ def test_a_process_has_the_command_line_the_environment_and_the_signals_of_its_o
     proc.kill()  # after the end: nothing (as Popen)
 
 
+@pytest.mark.parametrize("unbuffered", ["", "1"])
 @pytest.mark.parametrize("mode", MODES)
 def test_exit_codes_output_and_kills_are_those_of_the_command(
-    mode: str, launchers: dict[str, Launcher], tmp_path: Path
+    mode: str,
+    unbuffered: str,
+    launchers: dict[str, Launcher],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    monkeypatch.setenv("PYTHONUNBUFFERED", unbuffered)  # the output is there either way
     log_path = tmp_path / "motor.log"
     log_path.write_bytes(b"before\n")  # a restarted node's log goes on
     with log_path.open("ab") as log:
