@@ -35,6 +35,7 @@ import shlex
 import signal
 import subprocess
 import sys
+from collections.abc import Mapping
 from typing import IO, Literal, Protocol
 
 MODES = ("fork", "exec")
@@ -78,15 +79,17 @@ class Launcher:
             multiprocessing.forkserver.set_forkserver_preload([PRELOAD])
             multiprocessing.forkserver.ensure_running()
 
-    def start(self, argv: list[str], log: IO[bytes]) -> NodeProcess:
+    def start(
+        self, argv: list[str], log: IO[bytes], env: Mapping[str, str] | None = None
+    ) -> NodeProcess:
         """Start ``canflock <argv>``, stdout and stderr appended to ``log`` (a file opened by
-        name)."""
+        name), with the environment ``env`` (default: this process's, as it is now)."""
         if self.mode == "exec":
-            return subprocess.Popen(command(argv), stdout=log, stderr=subprocess.STDOUT)
+            return subprocess.Popen(command(argv), stdout=log, stderr=subprocess.STDOUT, env=env)
         log.flush()
         proc = self._ctx.Process(
             target=_child,
-            args=(argv, str(log.name), dict(os.environ)),
+            args=(argv, str(log.name), dict(os.environ if env is None else env)),
             name=shlex.join(argv[:1]),
             daemon=True,  # the caller's exit terminates what it left running
         )

@@ -7,8 +7,6 @@ import contextlib
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -22,13 +20,13 @@ from hypothesis import strategies as st
 
 from canflock.nodes import gateway as gwm
 from canflock.nodes.gateway import Gateway, parse_filter
+from canflock.nodes.launch import NodeProcess
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.protocol import gateway as wire
 from canflock.protocol.gateway import Frame, PayloadError, decode, encode
 from canflock.sim_bus.url import open_bus
+from tests.launching import launcher
 from tests.waiting import wait_for
-
-CLI = [sys.executable, "-m", "canflock.cli"]
 
 
 # --- pure ---------------------------------------------------------------------------------------
@@ -130,13 +128,13 @@ class Net:
     tmp: Path
     env: dict[str, str]
     endpoint: str
-    procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
-    gateways: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    procs: list[NodeProcess] = field(default_factory=list)
+    gateways: dict[str, NodeProcess] = field(default_factory=dict)
     buses: list[can.BusABC] = field(default_factory=list)
 
-    def start(self, *argv: str) -> subprocess.Popen[bytes]:
+    def start(self, *argv: str) -> NodeProcess:
         log = (self.tmp / f"{len(self.procs)}-{argv[0]}.log").open("wb")
-        p = subprocess.Popen([*CLI, *argv], env=self.env, stderr=log)
+        p = launcher().start(list(argv), log, env=self.env)
         log.close()
         self.procs.append(p)
         return p

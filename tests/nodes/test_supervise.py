@@ -20,11 +20,13 @@ import pytest
 import tomli_w
 
 from canflock.cli.main import main
+from canflock.nodes.launch import NodeProcess
 from canflock.nodes.supervise import SuperviseConfig, supervise
 from canflock.protocol import ids
 from canflock.protocol.ids import MotorStatus
 from canflock.rig import scenario_file
 from canflock.rig import scenario_file as sf
+from tests.launching import launcher
 from tests.nodes.test_nodes_lockstep import Rig4
 
 CLI = [sys.executable, "-m", "canflock.cli"]
@@ -125,11 +127,9 @@ class Nodes:
         for i in motors:
             self.nodes[f"motor-{i}"] = self._start(f"motor-{i}", "motor", "--id", str(i), *common)
 
-    def _start(self, name: str, *argv: str) -> subprocess.Popen[bytes]:
+    def _start(self, name: str, *argv: str) -> NodeProcess:
         with (self.logs / f"{name}.log").open("wb") as log:
-            return subprocess.Popen(
-                [*CLI, *argv], stdout=log, stderr=subprocess.STDOUT, env=self.env
-            )
+            return launcher().start(list(argv), log, env=self.env)
 
     def supervise(self, *argv: str) -> subprocess.Popen[str]:
         return subprocess.Popen(

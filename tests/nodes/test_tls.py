@@ -28,9 +28,11 @@ import pytest
 import trustme
 import zenoh
 
+from canflock.nodes.launch import NodeProcess
 from canflock.nodes.zsession import ZenohSetupError, free_port, loopback, open_session
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file
+from tests.launching import launcher
 from tests.nodes.sockets import TCP_LISTEN, _address, _socket_inodes, _tree
 
 # one worker runs this module: its module-scoped fixtures are made once
@@ -156,13 +158,13 @@ class Procs:
 
     logs: Path
     env: dict[str, str]
-    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    procs: dict[str, NodeProcess] = field(default_factory=dict)
     files: list[IO[bytes]] = field(default_factory=list)
 
-    def start(self, name: str, *argv: str) -> subprocess.Popen[bytes]:
+    def start(self, name: str, *argv: str) -> NodeProcess:
         log = (self.logs / f"{name}.log").open("wb")
         self.files.append(log)
-        p = subprocess.Popen([*CLI, *argv], env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        p = launcher().start(list(argv), log, env=self.env)
         self.procs[name] = p
         return p
 

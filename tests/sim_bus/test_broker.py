@@ -10,38 +10,16 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
 
+from canflock.nodes.launch import NodeProcess
 from canflock.sim_bus.client import SimBus
 from tests.waiting import wait_for
 
 CLI = [sys.executable, "-m", "canflock.cli"]
-
-
-@pytest.fixture
-def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("CANFLOCK_RUN_DIR", str(tmp_path / "run"))
-    return tmp_path
-
-
-@pytest.fixture
-def broker(run_dir: Path) -> Iterator[subprocess.Popen[str]]:
-    """`canflock bus serve rig` with a candump log and a stats file, stopped by SIGTERM."""
-    proc = subprocess.Popen(
-        [*CLI, "bus", "serve", "rig", "--log", str(run_dir / "bus.log"),
-         "--stats-out", str(run_dir / "stats.json")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy(),
-    )  # fmt: skip
-    wait_for(lambda: (run_dir / "run" / "rig.sock").exists() or proc.poll() is not None)
-    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-    yield proc
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)  # a hang guard, not a timing
 
 
 def join(name: str, **kw: object) -> SimBus:
@@ -49,7 +27,7 @@ def join(name: str, **kw: object) -> SimBus:
 
 
 def test_frames_cross_with_wire_timing_and_the_log_decodes(
-    broker: subprocess.Popen[str], run_dir: Path
+    broker: NodeProcess, run_dir: Path
 ) -> None:
     a, b = join("a", receive_own_messages=True), join("b")
     try:
@@ -76,9 +54,7 @@ def test_frames_cross_with_wire_timing_and_the_log_decodes(
     assert json.loads((run_dir / "stats.json").read_text())["bus"]["frames"] == 5
 
 
-def test_a_garbage_client_is_dropped_and_others_go_on(
-    broker: subprocess.Popen[str], run_dir: Path
-) -> None:
+def test_a_garbage_client_is_dropped_and_others_go_on(broker: NodeProcess, run_dir: Path) -> None:
     a, b = join("a"), join("b")
     try:
         raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -94,7 +70,7 @@ def test_a_garbage_client_is_dropped_and_others_go_on(
         b.shutdown()
 
 
-def test_a_client_killed_mid_stream_is_removed(broker: subprocess.Popen[str]) -> None:
+def test_a_client_killed_mid_stream_is_removed(broker: NodeProcess) -> None:
     code = (
         "import can, time\n"
         "bus = can.Bus(interface='simbus', channel='rig', name='victim')\n"
@@ -123,7 +99,7 @@ def test_a_client_killed_mid_stream_is_removed(broker: subprocess.Popen[str]) ->
             victim.kill()
 
 
-def test_frames_a_client_sent_before_closing_all_go_out(broker: subprocess.Popen[str]) -> None:
+def test_frames_a_client_sent_before_closing_all_go_out(broker: NodeProcess) -> None:
     """As with a SocketCAN socket, a frame accepted by send() is on the bus even when its
     sender closes right after: the broker keeps the leaving node until its queue is empty."""
     observer = join("observer")
@@ -144,7 +120,7 @@ def test_frames_a_client_sent_before_closing_all_go_out(broker: subprocess.Popen
         observer.shutdown()
 
 
-def test_faults_and_bus_off_by_control_request(broker: subprocess.Popen[str]) -> None:
+def test_faults_and_bus_off_by_control_request(broker: NodeProcess) -> None:
     a, b = join("a"), join("b")
     try:
         assert a.control({"op": "faults", "faults": {"loss": 1.0}})["ok"]
@@ -173,7 +149,7 @@ LOGGER = (
 )
 
 
-def test_python_can_logger_and_stats_command(broker: subprocess.Popen[str], run_dir: Path) -> None:
+def test_python_can_logger_and_stats_command(broker: NodeProcess, run_dir: Path) -> None:
     out = run_dir / "captured.log"
     logger = subprocess.Popen(
         [sys.executable, "-u", "-c", LOGGER, "-i", "simbus", "-c", "rig", "-f", str(out)],

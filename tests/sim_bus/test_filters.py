@@ -3,13 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
-import subprocess
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -19,36 +15,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from canflock.nodes.launch import NodeProcess
 from canflock.sim_bus import wire
 from canflock.sim_bus.broker import EXT_KEY, ClientConn
 from canflock.sim_bus.client import MATCH_NOTHING, SimBus, broker_filters
-from tests.waiting import wait_for
 
-CLI = [sys.executable, "-m", "canflock.cli"]
 MOTOR = [{"can_id": 0x080, "can_mask": 0x7FF}, {"can_id": 0x020, "can_mask": 0x7FF}]
 SUPERVISOR = [{"can_id": 0x700, "can_mask": 0x700}, {"can_id": 0x080, "can_mask": 0x780}]
-
-
-@pytest.fixture
-def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("CANFLOCK_RUN_DIR", str(tmp_path / "run"))
-    return tmp_path
-
-
-@pytest.fixture
-def broker(run_dir: Path) -> Iterator[subprocess.Popen[str]]:
-    """`canflock bus serve rig` with a candump log and a stats file, stopped by SIGTERM."""
-    proc = subprocess.Popen(
-        [*CLI, "bus", "serve", "rig", "--log", str(run_dir / "bus.log"),
-         "--stats-out", str(run_dir / "stats.json")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy(),
-    )  # fmt: skip
-    wait_for(lambda: (run_dir / "run" / "rig.sock").exists() or proc.poll() is not None)
-    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-    yield proc
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)  # a hang guard, not a timing
 
 
 def join(name: str, **kw: object) -> SimBus:
@@ -91,7 +64,7 @@ def send_all(bus: SimBus, messages: list[can.Message], listener: SimBus) -> None
 
 # --- the broker process --------------------------------------------------------------------------
 def test_filtered_nodes_get_only_their_frames_and_the_rest_is_counted(
-    broker: subprocess.Popen[str],
+    broker: NodeProcess,
 ) -> None:
     motor = join("motor", can_filters=MOTOR)
     supervisor = join("supervisor", can_filters=SUPERVISOR)
@@ -116,7 +89,7 @@ def test_filtered_nodes_get_only_their_frames_and_the_rest_is_counted(
             bus.shutdown()
 
 
-def test_set_filters_at_runtime_changes_what_arrives(broker: subprocess.Popen[str]) -> None:
+def test_set_filters_at_runtime_changes_what_arrives(broker: NodeProcess) -> None:
     node, listener, sender = join("node"), join("listener"), join("sender")
     try:
         both = [msg(0x100), msg(0x200)]
@@ -153,9 +126,7 @@ def test_set_filters_at_runtime_changes_what_arrives(broker: subprocess.Popen[st
             bus.shutdown()
 
 
-def test_constructor_filters_take_effect_at_connect(
-    broker: subprocess.Popen[str], run_dir: Path
-) -> None:
+def test_constructor_filters_take_effect_at_connect(broker: NodeProcess, run_dir: Path) -> None:
     motor = join("motor", can_filters=MOTOR)
     try:
         assert motor.filters == MOTOR
@@ -174,7 +145,7 @@ def test_constructor_filters_take_effect_at_connect(
     assert final["broker"]["frames_filtered"] == 0
 
 
-def test_the_extended_flag(broker: subprocess.Popen[str]) -> None:
+def test_the_extended_flag(broker: NodeProcess) -> None:
     flt = {
         "std": [{"can_id": 0x123, "can_mask": 0x7FF, "extended": False}],
         "ext": [{"can_id": 0x123, "can_mask": 0x1FFFFFFF, "extended": True}],
@@ -204,7 +175,7 @@ def test_the_extended_flag(broker: subprocess.Popen[str]) -> None:
             bus.shutdown()
 
 
-def test_receive_own_messages_are_filtered_too(broker: subprocess.Popen[str]) -> None:
+def test_receive_own_messages_are_filtered_too(broker: NodeProcess) -> None:
     a = join("a", receive_own_messages=True, can_filters=[{"can_id": 0x100, "can_mask": 0x7FF}])
     b = join("b")
     try:
@@ -221,7 +192,7 @@ def test_receive_own_messages_are_filtered_too(broker: subprocess.Popen[str]) ->
 
 
 def test_more_filters_than_the_broker_takes_are_applied_by_the_node(
-    broker: subprocess.Popen[str],
+    broker: NodeProcess,
 ) -> None:
     many = [{"can_id": 0x100 + k, "can_mask": 0x7FF} for k in range(wire.MAX_FILTERS + 1)]
     node, listener, sender = join("node", can_filters=many), join("listener"), join("sender")
@@ -279,9 +250,7 @@ BAD_REQUESTS: list[dict[str, Any]] = [
 ]
 
 
-def test_an_invalid_filter_list_drops_that_client_only(
-    broker: subprocess.Popen[str], run_dir: Path
-) -> None:
+def test_an_invalid_filter_list_drops_that_client_only(broker: NodeProcess, run_dir: Path) -> None:
     a, b = join("a"), join("b", can_filters=[{"can_id": 0x10, "can_mask": 0x7FF}])
     try:
         good, reader = raw_client(run_dir, "good")
