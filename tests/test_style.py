@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import ast
 import re
-import subprocess
-import sys
 
 import pytest
 
@@ -38,16 +36,3 @@ def test_no_getattr_probing_of_a_bus() -> None:
         if probe.search(line)
     ]
     assert offenders == []
-
-
-def test_importing_the_package_sets_no_matplotlib_backend() -> None:
-    code = (
-        "import matplotlib, importlib, pkgutil\n"
-        "before = matplotlib.rcParams._get_backend_or_none()\n"
-        "import canflock.studies.figures, canflock.studies.reproduce.figures\n"
-        "import canflock.studies.experiments.plots, canflock.recording.snapshot\n"
-        "after = matplotlib.rcParams._get_backend_or_none()\n"
-        "assert before == after, (before, after)\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stderr

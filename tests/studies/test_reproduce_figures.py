@@ -39,7 +39,8 @@ def test_importing_the_figures_selects_no_backend_and_no_pyplot() -> None:
         "import sys, matplotlib\n"
         "before = matplotlib.rcParams._get_backend_or_none()\n"
         "import canflock.studies.figures, canflock.studies.reproduce.figures\n"
-        "import canflock.studies.reproduce.runs\n"
+        "import canflock.studies.reproduce.runs, canflock.studies.experiments.plots\n"
+        "import canflock.recording.snapshot\n"
         "assert matplotlib.rcParams._get_backend_or_none() == before, before\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
     )
