@@ -38,7 +38,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--bus", help="use this bus instead of a simulated one (socketcan:vcan0)")
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
     p.add_argument("--motors", type=int, help="scale the rig to N followers")
-    p.add_argument("--out", type=Path, help="run folder (default: runs/<timestamp>)")
+    p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
     p.add_argument(
         "--view",
         nargs="?",
