@@ -26,6 +26,7 @@ fork server's, which is the caller's when the server was started.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import io
 import multiprocessing
 import multiprocessing.forkserver
@@ -35,7 +36,7 @@ import shlex
 import signal
 import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import IO, Literal, Protocol
 
 MODES = ("fork", "exec")
@@ -93,8 +94,32 @@ class Launcher:
             name=shlex.join(argv[:1]),
             daemon=True,  # the caller's exit terminates what it left running
         )
-        proc.start()
+        with _main_left_alone():
+            proc.start()
         return ForkedProcess(proc, argv)
+
+
+@contextlib.contextmanager
+def _main_left_alone() -> Iterator[None]:
+    """Keep multiprocessing from importing the caller's main module again in the node.
+
+    multiprocessing hands a child the caller's ``__main__`` to import (its rule of "safe
+    importing of the main module"), so a script without an ``if __name__ == "__main__"``
+    guard would run again in every node it starts. A node needs nothing of it (its target is
+    ``_child``, here), so the main module's name and file are hidden while the child's
+    preparation data is taken, and put back at once."""
+    main = sys.modules["__main__"]
+    saved: dict[str, object] = {
+        k: main.__dict__[k] for k in ("__spec__", "__file__") if k in main.__dict__
+    }
+    main.__spec__ = None
+    main.__dict__.pop("__file__", None)
+    try:
+        yield
+    finally:
+        for key in ("__spec__", "__file__"):
+            main.__dict__.pop(key, None)
+        main.__dict__.update(saved)
 
 
 class ForkedProcess:

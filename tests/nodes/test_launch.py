@@ -88,3 +88,27 @@ def test_the_preload_starts_no_thread_and_leaves_rerun_to_the_recorder() -> None
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split("\n")[0] == "1 ['python'] False True True", out
     assert out.stderr == "", out.stderr  # the preload did not fail
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path: Path) -> None:
+    """A user's script that starts a node at its top level: the node does not import the
+    script again (multiprocessing's habit), so the script runs once and the node runs."""
+    script = tmp_path / "mine.py"
+    script.write_text(
+        "import sys\n"
+        "print('top', flush=True)\n"
+        "from canflock.nodes.launch import Launcher\n"
+        "with open(sys.argv[1], 'ab') as log:\n"
+        "    proc = Launcher('fork').start(['scenario', 'show', 'set-a'], log)\n"
+        "print('exit', proc.wait(timeout=120), flush=True)\n"
+    )
+    log = tmp_path / "node.log"
+    done = subprocess.run(
+        [sys.executable, str(script), str(log)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.stdout == "top\nexit 0\n", (done.stdout, done.stderr)
+    assert "set-a" in log.read_text()
