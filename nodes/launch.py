@@ -5,11 +5,12 @@ Two modes, the same processes, arguments, logs, exit codes and signals:
 
 - ``fork`` (the default): a fork server (python's ``multiprocessing`` "forkserver" start
   method) is started once, imports what the node processes import (``canflock.nodes.preload``:
-  numpy, python-can, numba with the nodes' kernels loaded, pydantic's scenario models, zenoh,
-  rerun) and forks every node from that state. It is itself started by fork and exec, so
-  nothing of the caller (its threads, its zenoh session, its bus) reaches a node, and it forks
-  before any thread of its own has started. A node then starts in about 0.1 s of CPU instead
-  of 1-2 s: the imports and numba's cache are not read again by every process.
+  numpy, python-can, numba with the nodes' kernels loaded, pydantic's scenario models, zenoh;
+  not rerun, which the recorder imports after its fork) and forks every node from that state.
+  It is itself started by fork and exec, so nothing of the caller (its threads, its zenoh
+  session, its bus) reaches a node, and it forks before any thread of its own has started.
+  A node then starts in about 0.1 s of CPU instead of 1-2 s: the imports and numba's cache
+  are not read again by every process.
 - ``exec``: every process is a new interpreter (``python -m canflock.cli <argv>``), as a
   shell would start it.
 
@@ -141,7 +142,7 @@ class ForkedProcess:
         return self._proc.exitcode
 
     def poll(self) -> int | None:
-        return self._proc.exitcode
+        return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
         self._proc.join(timeout)

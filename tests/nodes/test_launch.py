@@ -10,10 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from canflock.nodes.launch import Launcher, command
+from canflock.nodes.launch import MODES, Launcher, command
 from tests.waiting import wait_for
-
-MODES = ("fork", "exec")
 
 
 @pytest.fixture(scope="module")
