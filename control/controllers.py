@@ -9,29 +9,21 @@ Sign convention (the paper's equations, eq. 13): errors are reference minus foll
 e1 = x_d - x1, e2 = x_d' - x2, so a follower that lags has e > 0 and gets u > 0. (Fig. 6 of
 the paper plots theta_i - theta_d, the opposite sign; canflock uses e = x_d - x everywhere.)
 
-The control laws are numba-compiled functions (``law_one``/``law_all`` and ``apf_force`` in
-``canflock.control.kernel``); the dataclasses
-below only hold and check the gains and pack them for those functions, so the lockstep
-kernel and the motor processes run the same code.
+The laws themselves are the step functions of ``canflock.control.laws``, registered as the
+built-in controller plugins (``canflock.control.plugins``); the dataclasses below only hold and
+check the gains and pack them for those functions, so the lockstep kernel, the virtual network
+engine and the motor processes run the same code.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from canflock.control.codes import (
-    CODE_APF,
-    CODE_APF_SMC,
-    CODE_OPEN_LOOP,
-    CODE_PID,
-    N_MEMORY,
-    N_PARAMS,
-    P_UMAX,
-)
+from canflock.control.codes import N_PARAMS, P_UMAX
 from canflock.control.errors import ParamError, require_nonnegative, require_positive
 from canflock.control.plants import STRICT_DATA
 from canflock.control.topology import complete, star
@@ -75,7 +67,6 @@ class OpenLoop:
     u_max: float | None = None
     kind: Literal["open_loop"] = "open_loop"
 
-    code: ClassVar[int] = CODE_OPEN_LOOP
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def pack(self) -> np.ndarray:
@@ -103,7 +94,6 @@ class APF:
     u_max: float | None = None
     kind: Literal["apf"] = "apf"
 
-    code: ClassVar[int] = CODE_APF
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -146,7 +136,6 @@ class APFSMC:
     u_max: float | None = None
     kind: Literal["apf_smc"] = "apf_smc"
 
-    code: ClassVar[int] = CODE_APF_SMC
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -200,7 +189,6 @@ class MasterSlavePID:
     u_max: float | None = None
     kind: Literal["pid"] = "pid"
 
-    code: ClassVar[int] = CODE_PID
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -229,7 +217,6 @@ class _CoupledPID:
     kcd: float = 20.0
     u_max: float | None = None
 
-    code: ClassVar[int] = CODE_PID
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -277,8 +264,11 @@ class RelativeCoupling(_CoupledPID):
         return G
 
 
-Controller = OpenLoop | APF | APFSMC | MasterSlavePID | CrossCoupling | RelativeCoupling
-CONTROLLERS: dict[str, type[Controller]] = {
+BuiltinController = OpenLoop | APF | APFSMC | MasterSlavePID | CrossCoupling | RelativeCoupling
+#: a controller's parameters: a built-in's, or those of any controller plugin
+#: (``canflock.control.plugins``)
+Controller = BuiltinController | Any
+CONTROLLERS: dict[str, type[BuiltinController]] = {
     "open_loop": OpenLoop,
     "apf": APF,
     "apf_smc": APFSMC,
@@ -286,26 +276,3 @@ CONTROLLERS: dict[str, type[Controller]] = {
     "cross_coupling": CrossCoupling,
     "relative_coupling": RelativeCoupling,
 }
-
-
-def outputs(
-    ctrl: Controller,
-    A: np.ndarray,
-    theta: np.ndarray,
-    omega: np.ndarray,
-    z: np.ndarray | None = None,
-    dt: float = 0.0,
-) -> np.ndarray:
-    """u for every follower at one instant (a convenience over ``law_all``).
-
-    theta, omega: (n+1,) with the leader reference at index 0; A: the scenario's adjacency.
-    """
-    from canflock.control.kernel import law_all  # numba: only where a law is computed here
-
-    n = theta.shape[0] - 1
-    mem = np.zeros((n, N_MEMORY)) if z is None else z
-    u = np.zeros(n)
-    law_all(
-        ctrl.code, ctrl.pack(), ctrl.graph(A), theta.astype(float), omega.astype(float), mem, dt, u
-    )
-    return u

@@ -1,8 +1,13 @@
-"""All compiled numerics of canflock, in one file: plant equations, control laws, the kernel.
+"""The compiled numerics of canflock: plant equations, the lockstep and network kernels, with a
+placeholder for the control law.
 
-They live together because numba's on-disk cache is keyed on the file of the function it
-compiles: a compiled function that called into another file would keep running stale code
-after that file changed. Everything here is plain numpy-style code over floats and arrays.
+The kernels call ``law_one``, which runs a controller plugin's step function by code. This file
+itself runs no law: ``canflock.control.compiled`` writes a copy of it per set of controllers
+with the placeholder replaced by the dispatch over their steps, and names the copy after a hash
+of all it is compiled from (numba's on-disk cache is keyed on the file of the function it
+compiles, and would not see an edit in another file). The plant functions are used from here
+directly (they call nothing outside this file). Everything here is plain numpy-style code over
+floats and arrays.
 
 The lockstep kernel ``run_batch`` advances a batch of B scenarios of n followers each over K
 control periods: at every control instant t_k the controller samples the state and the leader
@@ -24,8 +29,8 @@ builds those views from a bus schedule): the reference angle and speed it extrap
 each neighbour j the tick of j's latest state frame it received, whose values it reads from the
 trajectory recorded so far, on the wire's grid (quantized as the frame carries them).
 
-Equations (see ``canflock.control.plants`` for the model and ``canflock.control.controllers``
-for the laws and their parameter layouts).
+Equations: ``canflock.control.plants`` for the model; ``canflock.control.laws`` for the
+built-in laws and the step signature, ``canflock.control.controllers`` for their parameters.
 """
 
 from __future__ import annotations
@@ -33,14 +38,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from canflock.control.codes import (  # compiled in as constants: see codes.py
-    CODE_APF,
-    CODE_APF_SMC,
-    CODE_OPEN_LOOP,
-    N_MEMORY,
-    P_UMAX,
-    PLANT_REDUCED,
-)
+from canflock.control.codes import PLANT_REDUCED  # compiled in as a constant: see codes.py
 
 # --- plants (eq. 10, 11) ---------------------------------------------------------------------
 
@@ -156,33 +154,9 @@ def plant_advance(
     return x1, x2, cur
 
 
-# --- control laws (eq. 8, 14 and the baselines) -----------------------------------------------
+# --- the control law: one branch per controller step (see canflock.control.compiled) ------------
 
-
-@njit(cache=True, inline="always")
-def apf_force(e: float, k: float, d: float, d1: float, rho2: float, dead_zone: bool) -> float:
-    """APF force f(e), eq. 8. e in rad.
-
-    -rho2 on (-d, -d1); k e + e/(e+d)^2 on [-d1, d); 0 for |e| >= d when dead_zone (as
-    printed). Without the dead zone the formula continues for e >= d and -rho2 holds for
-    e <= -d, so f is defined (and bounded below) everywhere and never reaches the pole at -d.
-    """
-    if dead_zone and abs(e) >= d:
-        return 0.0
-    if e < -d1:
-        return -rho2
-    return k * e + e / ((e + d) * (e + d))
-
-
-@njit(cache=True, inline="always")
-def _sat(v: float, limit: float) -> float:
-    if v > limit:
-        return limit
-    if v < -limit:
-        return -limit
-    return v
-
-
+# canflock:laws-begin
 @njit(cache=True, inline="always")
 def law_one(
     code: int,
@@ -194,50 +168,17 @@ def law_one(
     z: np.ndarray,
     dt: float,
 ) -> float:
-    """Control output u_i of follower i (1..n) from the rig state; updates z[i-1] in place.
+    """u of follower i (1..n) with the controller of ``code``; updates z[i-1] in place.
 
     theta, omega: (n+1,) with node 0 = leader reference. adj: (n+1, n+1), row i = weights of
-    the nodes follower i listens to. p: packed parameters (see the controller classes).
+    the nodes follower i listens to. p: packed parameters. This file runs no law itself: each
+    kernel module of ``canflock.control.compiled`` replaces this function with the dispatch
+    over its controllers' step functions.
     """
-    u_max = p[P_UMAX]
-    n1 = theta.shape[0]
-    if code == CODE_OPEN_LOOP:
-        return _sat(p[1], u_max)
-    if code in (CODE_APF, CODE_APF_SMC):
-        k, d, d1, rho2, dz = p[1], p[2], p[3], p[4], p[5] > 0.5
-        u, wsum, e1, e2 = 0.0, 0.0, 0.0, 0.0
-        for j in range(n1):
-            w = adj[i, j]
-            if w != 0.0:
-                ej = theta[j] - theta[i]
-                u += w * apf_force(ej, k, d, d1, rho2, dz)
-                wsum += w
-                e1 += w * ej
-                e2 += w * (omega[j] - omega[i])
-        if code == CODE_APF_SMC:
-            k2, c, use_sat, phi = p[6], p[7], p[8] > 0.5, p[9]
-            s = (c * e1 + e2) / wsum
-            if use_sat:
-                u += k2 * _sat(s / phi, 1.0)
-            elif s > 0.0:
-                u += k2
-            elif s < 0.0:
-                u -= k2
-        return _sat(u, u_max)
-    # CODE_PID: leader tracking plus coupling to other followers (adj[i, j], j >= 1)
-    kp, ki, kd, kc, kcd = p[1], p[2], p[3], p[4], p[5]
-    e1 = theta[0] - theta[i]
-    e2 = omega[0] - omega[i]
-    u = kp * e1 + ki * z[i - 1, 0] + kd * e2
-    for j in range(1, n1):
-        w = adj[i, j]
-        if w != 0.0:
-            u += w * (kc * (theta[j] - theta[i]) + kcd * (omega[j] - omega[i]))
-    out = _sat(u, u_max)
-    # clamping anti-windup: stop integrating while saturated and the error pushes further out
-    if out == u or e1 * u < 0.0:
-        z[i - 1, 0] += e1 * dt
-    return out
+    raise RuntimeError("kernel.py runs no control law: use canflock.control.compiled")
+
+
+# canflock:laws-end
 
 
 @njit(cache=True, inline="always")
@@ -276,6 +217,7 @@ def run_batch(
     dt: float,
     substeps: int,
     limit: float,
+    n_mem: int,
     theta_out: np.ndarray,
     omega_out: np.ndarray,
     cur_out: np.ndarray,
@@ -287,7 +229,7 @@ def run_batch(
     codes (B,), params (B, P), adj (B, n+1, n+1), plant (B,), elec (B, n, 2) = (kappa, lam),
     x0 (B, n, 3) = (angle, speed, current). Outputs, time last, at the control instants:
     theta_out and omega_out (B, n+1, K+1) with row 0 the reference, cur_out and u_out
-    (B, n, K+1); diverged (B,).
+    (B, n, K+1); diverged (B,). n_mem: floats of controller memory per follower.
     """
     B = codes.shape[0]
     n = x0.shape[1]
@@ -296,7 +238,7 @@ def run_batch(
     for bi in prange(B):
         theta = np.empty(n + 1)
         omega = np.empty(n + 1)
-        z = np.zeros((n, N_MEMORY))
+        z = np.zeros((n, n_mem))
         u = np.empty(n)
         x1 = x0[bi, :, 0].copy()
         x2 = x0[bi, :, 1].copy()
@@ -440,6 +382,7 @@ def run_network(
     dt: float,
     substeps: int,
     limit: float,
+    n_mem: int,
     mode: np.ndarray,
     theta0: np.ndarray,
     omega0: np.ndarray,
@@ -456,7 +399,7 @@ def run_network(
     """One scenario of n followers over K periods, each follower on its own view.
 
     code, p, adj, plant, elec (n, 2), x0 (n, 3) and the tables (n, S) as one scenario of
-    ``run_batch``. Views per follower i (0-based) and tick k: mode (n, K+1) (MODE_*); theta0,
+    ``run_batch``; n_mem as there. Views per follower i (0-based) and tick k: mode (n, K+1) (MODE_*); theta0,
     omega0 (n, K+1): the reference it uses (read in MODE_TRACKING only); nbr_tick (n, n, K+1):
     the tick m <= k of follower j's latest state i has received (-1: none yet, i then uses j's
     initial state, as a motor does before its first frame); q_angle, q_speed: the wire grids
@@ -470,7 +413,7 @@ def run_network(
     h = dt / substeps
     theta = np.zeros(n + 1)
     omega = np.zeros(n + 1)
-    z = np.zeros((n, N_MEMORY))
+    z = np.zeros((n, n_mem))
     u = np.empty(n)
     x1 = x0[:, 0].copy()
     x2 = x0[:, 1].copy()
@@ -532,22 +475,3 @@ def _neighbours(
             else:
                 theta[j + 1] = wire_value(theta_out[j, m], q_angle)
                 omega[j + 1] = wire_value(omega_out[j, m], q_speed)
-
-
-@njit(cache=True)
-def apf_part(p: np.ndarray, adj: np.ndarray, theta: np.ndarray, out: np.ndarray) -> None:
-    """The APF term sum_j A_ij f(theta_j - theta_i) of every follower along a trajectory.
-
-    p: packed APF or APF+SMC parameters (k at p[1]); theta (N, T) with row 0 the reference;
-    writes out (n, T). Used by the robustness check (u1 of eq. 14) without re-simulating.
-    """
-    k, d, d1, rho2, dz = p[1], p[2], p[3], p[4], p[5] > 0.5
-    N, T = theta.shape
-    for t in range(T):
-        for i in range(1, N):
-            acc = 0.0
-            for j in range(N):
-                w = adj[i, j]
-                if w != 0.0:
-                    acc += w * apf_force(theta[j, t] - theta[i, t], k, d, d1, rho2, dz)
-            out[i - 1, t] = acc

@@ -5,7 +5,7 @@ received by then: the leader's latest reference (extrapolated by its age), and t
 state frame of each neighbour. Which frames those are depends only on the bus (its schedule of
 periodic frames, delays, losses), not on the motors, so it can be worked out before the run:
 ``NetworkViews`` holds it as plain arrays (this package knows nothing of buses and frames), and
-``simulate_network`` runs the compiled kernel (``canflock.control.kernel.run_network``) on it.
+``simulate_network`` runs the compiled kernel (``run_network``, ``canflock.control.kernel``) on it.
 ``canflock.studies.experiments.virtual`` builds the views from a bus schedule.
 
 Plant, control law and safe stop are the motor processes' (``canflock.nodes.motor``): the same
@@ -27,8 +27,8 @@ from canflock.control.kernel import (
     WIRE_RAW_MAX,
     WIRE_RAW_MIN,
     WIRE_STEP,
-    run_network,
 )
+from canflock.control.law import compile_group, listen_graph
 from canflock.control.scenario import Scenario
 from canflock.control.simulate import (
     DIVERGENCE_LIMIT,
@@ -229,15 +229,15 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
     views.check(n, K)
     a_tab, b_tab, w_tab = plant_tables(s)
     x0 = _initial_state(s, a_tab[:, 0], b_tab[:, 0])
-    ctrl = s.controller
+    law = compile_group([s.controller])
     theta = np.empty((n, K + 1))
     omega = np.empty((n, K + 1))
     current = np.empty((n, K + 1))
     u = np.empty((n, K + 1))
-    stop = run_network(
-        ctrl.code,
-        ctrl.pack(),
-        np.ascontiguousarray(ctrl.graph(s.adjacency), dtype=np.float64),
+    stop = law.kernels.module.run_network(
+        int(law.codes[0]),
+        law.params[0],
+        listen_graph(s.controller, s.adjacency),
         s.plant.code,
         np.ascontiguousarray(s.plant.electrical_constants(s.motors), dtype=np.float64),
         x0,
@@ -247,6 +247,7 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
         s.dt,
         s.rates.substeps,
         DIVERGENCE_LIMIT,
+        law.n_mem,
         np.ascontiguousarray(views.mode, dtype=np.int64),
         np.ascontiguousarray(views.theta0, dtype=np.float64),
         np.ascontiguousarray(views.omega0, dtype=np.float64),

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from canflock.control.controllers import APF, APFSMC
-from canflock.control.kernel import apf_part
+from canflock.control.laws import apf_part
 from canflock.control.scenario import Scenario
 from canflock.control.variation import first_sign_change
 

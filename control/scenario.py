@@ -13,7 +13,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from canflock.control.controllers import APF, APFSMC, CONTROLLERS, Controller
+from canflock.control import plugins
+from canflock.control.controllers import APF, APFSMC, Controller
 from canflock.control.errors import ParamError, require_finite, require_positive
 from canflock.control.load import Load
 from canflock.control.metrics import MetricsConfig
@@ -102,8 +103,10 @@ class Scenario:
         n = len(self.motors)
         if n < 1:
             raise ParamError("motors", "needs at least one follower")
-        if type(self.controller).__name__ not in {c.__name__ for c in CONTROLLERS.values()}:
-            raise ParamError("controller", f"not a controller: {self.controller!r}")
+        try:
+            plugins.plugin_of(self.controller)
+        except plugins.PluginError as exc:
+            raise ParamError("controller", str(exc)) from None
         self._check_initial(n)
         req = self.variation.required_b_form
         if req is not None and self.plant.b_form not in (None, req):

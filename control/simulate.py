@@ -12,8 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from canflock.control.codes import N_PARAMS
-from canflock.control.kernel import run_batch
+from canflock.control.law import compile_group, listen_graph
 from canflock.control.load import disturbance
 from canflock.control.metrics import Summary, summarize
 from canflock.control.plants import steady_current
@@ -109,6 +108,15 @@ def _stack(rows: list[np.ndarray]) -> np.ndarray:
     return rows[0][None] if len(rows) == 1 else np.stack(rows)
 
 
+def _graph_key(s: Scenario) -> object:
+    """What a controller's listening graph depends on: its parameters (by value where they
+    hash) and the topology."""
+    try:
+        return hash(s.controller), s.controller, s.topology
+    except TypeError:  # a plugin's parameters that do not hash: by identity
+        return id(s.controller), s.topology
+
+
 def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
     """Run scenarios of one shape (n, K, dt, substeps) in one kernel call."""
     s0 = group[0]
@@ -121,18 +129,16 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
     w_tab = _stack([r[2] for r in tables.plant_rows])
     ref_tab = _stack(tables.ref_rows)
 
-    codes = np.array([s.controller.code for s in group], dtype=np.int64)
-    params = np.empty((B, N_PARAMS))
+    law = compile_group([s.controller for s in group])
     adj = np.empty((B, n + 1, n + 1))
     plant = np.array([s.plant.code for s in group], dtype=np.int64)
     elec = np.empty((B, n, 2))
     x0 = np.empty((B, n, 3))
     graphs: dict[object, np.ndarray] = {}
     for bi, s in enumerate(group):
-        params[bi] = s.controller.pack()
-        gkey = (type(s.controller), s.topology)
+        gkey = _graph_key(s)
         if gkey not in graphs:
-            graphs[gkey] = s.controller.graph(s.adjacency)
+            graphs[gkey] = listen_graph(s.controller, s.adjacency)
         adj[bi] = graphs[gkey]
         elec[bi] = s.plant.electrical_constants(s.motors)
         x0[bi] = _initial_state(s, a_tab[tab_idx[bi], :, 0], b_tab[tab_idx[bi], :, 0])
@@ -142,9 +148,9 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
     current = np.empty((B, n, K + 1))
     u = np.empty((B, n, K + 1))
     diverged = np.empty(B, dtype=np.int64)
-    run_batch(
-        codes,
-        params,
+    law.kernels.module.run_batch(
+        law.codes,
+        law.params,
         adj,
         plant,
         elec,
@@ -158,6 +164,7 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
         s0.dt,
         s0.rates.substeps,
         DIVERGENCE_LIMIT,
+        law.n_mem,
         theta,
         omega,
         current,

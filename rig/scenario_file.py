@@ -34,6 +34,7 @@ before anything runs. Presets ship in ``canflock.rig.presets``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime
 import functools
 import json
@@ -45,6 +46,7 @@ from typing import Any
 
 import pydantic
 
+from canflock.control import plugins
 from canflock.control.controllers import CONTROLLERS
 from canflock.control.errors import ParamError
 from canflock.control.load import LOADS
@@ -204,6 +206,26 @@ def _kind(
     return _validate(registry[kind], table, label, key)
 
 
+def _controller(table: Any, label: str, key: str) -> Any:
+    """The parameters of the controller plugin ``table.kind`` names (a built-in, an entry point
+    or module:attribute), validated like every table."""
+    if not isinstance(table, dict):
+        raise ScenarioFileError(label, key, "must be a table")
+    kind = table.get("kind")
+    if not isinstance(kind, str):
+        raise ScenarioFileError(
+            label, f"{key}.kind", f"missing (choose from {', '.join(CONTROLLERS)}, an entry point "
+            "of canflock.controllers or module:attribute)",
+        )  # fmt: skip
+    try:
+        plugin = plugins.resolve(kind)
+    except plugins.PluginError as exc:
+        raise ScenarioFileError(label, f"{key}.kind", str(exc)) from None
+    names = {f.name for f in dataclasses.fields(plugin.params)}
+    values = table if "kind" in names else {k: v for k, v in table.items() if k != "kind"}
+    return _validate(plugin.params, values, label, key)
+
+
 def _list(data: Any, label: str, key: str) -> list[Any]:
     if not isinstance(data, list):
         raise ScenarioFileError(label, key, "must be an array of tables ([[" + key + "]])")
@@ -254,7 +276,7 @@ def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
     if "reference" in data:
         fields["reference"] = _kind(data["reference"], REFERENCES, label, "reference", "sine")
     if "controller" in data:
-        fields["controller"] = _kind(data["controller"], CONTROLLERS, label, "controller", None)
+        fields["controller"] = _controller(data["controller"], label, "controller")
     try:
         return Scenario(**fields)
     except ParamError as exc:
@@ -299,11 +321,23 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if path[0] == "controller" and len(path) == 2:
             given.add(path[1])
     ctrl = out.get("controller")
-    if isinstance(ctrl, dict) and ctrl.get("kind") != old_kind and ctrl.get("kind") in CONTROLLERS:
-        known = set(CONTROLLERS[ctrl["kind"]].__dataclass_fields__)
-        for key in [k for k in ctrl if k not in known and k not in given]:
+    if isinstance(ctrl, dict) and ctrl.get("kind") != old_kind:
+        known = _fields_of(ctrl.get("kind"))
+        for key in [k for k in ctrl if known is not None and k not in known and k not in given]:
             del ctrl[key]
     return out
+
+
+def _fields_of(kind: Any) -> set[str] | None:
+    """The keys a controller kind takes (with ``kind``); None when it does not resolve (the
+    error comes when the scenario is validated)."""
+    if not isinstance(kind, str):
+        return None
+    try:
+        params = plugins.resolve(kind).params
+    except plugins.PluginError:
+        return None
+    return {f.name for f in dataclasses.fields(params)} | {"kind"}
 
 
 def load_raw(source: str) -> tuple[str, dict[str, Any]]:
@@ -337,7 +371,7 @@ def _leader(table: Any, label: str) -> Leader:
     fields: dict[str, Any] = {}
     for key, value in table.items():
         if key == "controller":
-            fields[key] = _kind(value, CONTROLLERS, label, "leader.controller", None)
+            fields[key] = _controller(value, label, "leader.controller")
         elif key == "motor":
             fields[key] = _validate(MotorParams, value, label, "leader.motor")
         elif key == "kind":

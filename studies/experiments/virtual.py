@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from canflock.control.law import listen_graph
 from canflock.control.netsim import (
     MODE_SAFE_STOP,
     MODE_TRACKING,
@@ -368,7 +369,7 @@ def network_views(rig: Rig, traffic: Traffic, sched: Schedule) -> ViewsResult:
     ref_angle, ref_speed = _grids(ids.REFERENCE_ID)
     xd, vd, _ = s.reference.evaluate(traffic.leader_ticks)
     ref_theta, ref_omega = ref_angle.apply(xd), ref_speed.apply(vd)
-    adj = np.asarray(s.controller.graph(s.adjacency))
+    adj = listen_graph(s.controller, s.adjacency)
     ref = sched.streams["reference"]
     mode = np.empty((n, K + 1), dtype=np.int64)
     theta0 = np.full((n, K + 1), np.nan)

@@ -1,4 +1,4 @@
-"""APF force f(e) of eq. 8 (``kernel.apf_force``) and the gain checks of the controllers."""
+"""APF force f(e) of eq. 8 (``laws.apf_force``) and the gain checks of the controllers."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from canflock.control.controllers import APF, APFSMC, apf_sup, continuous_rho2
 from canflock.control.errors import ParamError
-from canflock.control.kernel import apf_force
+from canflock.control.laws import apf_force
 
 K, D, D1 = 30.0, 0.45, 0.1125
 RHO2 = continuous_rho2(K, D, D1)

@@ -13,8 +13,8 @@ from canflock.control.controllers import (
     OpenLoop,
     RelativeCoupling,
     continuous_rho2,
-    outputs,
 )
+from canflock.control.law import outputs
 from canflock.control.topology import Topology, chain, complete, star
 
 K, D, D1, K2, C, PHI = 30.0, 0.45, 0.1125, 20.0, 20.0, 0.05
@@ -112,7 +112,7 @@ def test_pid_integrates_e1_in_memory() -> None:
     u1 = outputs(ctrl, star(2), theta, omega, z, dt=0.1)
     np.testing.assert_allclose(u1, 2.0 * e1 + 3.0 * 0.1 * e1 + 0.5 * e2)
     np.testing.assert_allclose(z[:, 0], 0.2 * e1)
-    np.testing.assert_array_equal(z[:, 1], 0.0)
+    np.testing.assert_array_equal(z[:, 1], 0.0)  # a wider memory than the law uses is kept as is
 
 
 def test_pid_clamping_anti_windup() -> None:

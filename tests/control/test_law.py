@@ -1,14 +1,15 @@
-"""The control-law facade is the kernel's law, with its memory, for every controller."""
+"""The control-law facade is the compiled kernel's law, with its memory, for every controller,
+and that law is its step function (``canflock.control.laws``) as Python runs it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from canflock.control.codes import N_MEMORY
-from canflock.control.controllers import APF, APFSMC, CONTROLLERS, Controller, outputs
-from canflock.control.kernel import law_one
-from canflock.control.law import Law
+from canflock.control.compiled import kernels_for
+from canflock.control.controllers import APF, APFSMC, CONTROLLERS, Controller
+from canflock.control.law import Law, outputs
+from canflock.control.plugins import plugin_of
 from canflock.control.topology import Topology
 
 SET_A: dict[str, Controller] = {
@@ -28,13 +29,20 @@ def test_a_law_call_is_the_kernel_call_with_the_nodes_memory(kind: str) -> None:
     A = Topology(kind="chain").matrix(n)
     rng = np.random.default_rng(1)
     law = Law(ctrl, A, n, dt)
-    z = np.zeros((n, N_MEMORY))
+    plugin = plugin_of(ctrl)
+    kernels = kernels_for([plugin])
+    step = plugin.step_function()  # the plain Python function
+    p, G = plugin.pack(ctrl), plugin.graph(ctrl, A)
+    z = np.zeros((n, max(1, plugin.memory)))
+    z_py = z.copy()
     for _ in range(5):  # memory carries over from call to call (PID integral)
         theta, omega = rng.normal(size=n + 1), rng.normal(size=n + 1)
         for i in range(1, n + 1):
-            want = law_one(ctrl.code, ctrl.pack(), ctrl.graph(A), i, theta, omega, z, dt)
+            want = kernels.module.law_one(kernels.code(plugin), p, G, i, theta, omega, z, dt)
             assert law(i, theta, omega) == want
+            assert step(p, i, theta, omega, G[i], z_py[i - 1], dt) == pytest.approx(want, 1e-12)
     np.testing.assert_array_equal(law.z, z)
+    np.testing.assert_allclose(z_py, z, rtol=1e-12)
 
 
 def test_warm_up_changes_nothing_and_a_law_agrees_with_outputs() -> None:
