@@ -171,8 +171,30 @@ def load_rig(args: argparse.Namespace) -> Rig:
     from canflock.rig import scenario_file
 
     try:
-        return scenario_file.load_rig(args.scenario, args.overrides)
+        rig = scenario_file.load_rig(args.scenario, args.overrides)
     except scenario_file.ScenarioFileError as exc:
+        raise UsageError(str(exc)) from None
+    check_plugins(rig)
+    return rig
+
+
+def check_plugins(rig: Rig) -> None:
+    """UsageError (exit 2) when a controller plugin of the rig does not compile or raises,
+    before anything starts; the built-in laws are not compiled here."""
+    import numpy as np
+
+    from canflock.control.law import check_plugin
+    from canflock.control.plugins import PluginError
+
+    runs = [rig.scenario]
+    if rig.leader.kind == "motor":
+        from canflock.nodes.leader import leader_scenario
+
+        runs.append(leader_scenario(rig))
+    try:
+        for s in runs:
+            check_plugin(s.controller, s.adjacency, np.array([0.0, *s.initial.theta_rad]), s.dt)
+    except PluginError as exc:
         raise UsageError(str(exc)) from None
 
 

@@ -118,7 +118,7 @@ def source(steps: tuple[str, ...]) -> str:
 
 
 LAW_ONE = '''
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def law_one(
     code: int,
     p: np.ndarray,

@@ -7,7 +7,8 @@ with the placeholder replaced by the dispatch over their steps, and names the co
 of all it is compiled from (numba's on-disk cache is keyed on the file of the function it
 compiles, and would not see an edit in another file). The plant functions are used from here
 directly (they call nothing outside this file). Everything here is plain numpy-style code over
-floats and arrays.
+floats and arrays, compiled with numpy's error model: a division by zero in a law gives inf or
+NaN (which the callers count and handle), never an exception inside a kernel.
 
 The lockstep kernel ``run_batch`` advances a batch of B scenarios of n followers each over K
 control periods: at every control instant t_k the controller samples the state and the leader
@@ -43,13 +44,13 @@ from canflock.control.codes import PLANT_REDUCED  # compiled in as a constant: s
 # --- plants (eq. 10, 11) ---------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def reduced_rhs(x2: float, u: float, a: float, b: float, w: float) -> tuple[float, float]:
     """Eq. 11: (x1', x2') for angle x1, speed x2, input u, disturbance accel w = -T_L/J."""
     return x2, -a * x2 + b * u + w
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def electrical_rhs(
     x2: float, i: float, u: float, a: float, b: float, w: float, kappa: float, lam: float
 ) -> tuple[float, float, float]:
@@ -57,7 +58,7 @@ def electrical_rhs(
     return x2, kappa * i + w, lam * ((b * u - a * x2) / kappa - i)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_reduced(
     x1: float,
     x2: float,
@@ -87,7 +88,7 @@ def rk4_reduced(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_electrical(
     x1: float,
     x2: float,
@@ -118,7 +119,7 @@ def rk4_electrical(
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def plant_advance(
     reduced: bool,
     x1: float,
@@ -156,8 +157,9 @@ def plant_advance(
 
 # --- the control law: one branch per controller step (see canflock.control.compiled) ------------
 
+
 # canflock:laws-begin
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def law_one(
     code: int,
     p: np.ndarray,
@@ -181,7 +183,7 @@ def law_one(
 # canflock:laws-end
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def law_all(
     code: int,
     p: np.ndarray,
@@ -200,7 +202,7 @@ def law_all(
 # --- the lockstep kernel ---------------------------------------------------------------------
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def run_batch(
     codes: np.ndarray,
     params: np.ndarray,
@@ -274,7 +276,7 @@ def run_batch(
         diverged[bi] = stop
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _advance(
     reduced: bool,
     x1: np.ndarray,
@@ -297,7 +299,7 @@ def _advance(
         )  # fmt: skip
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _beyond(x1: np.ndarray, x2: np.ndarray, cur: np.ndarray, limit: float) -> bool:
     """True when a follower's state left +-limit or is not finite (the run diverged)."""
     for i in range(x1.shape[0]):
@@ -306,7 +308,7 @@ def _beyond(x1: np.ndarray, x2: np.ndarray, cur: np.ndarray, limit: float) -> bo
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _store(
     theta_out: np.ndarray,
     omega_out: np.ndarray,
@@ -327,7 +329,7 @@ def _store(
         u_out[i, k] = u[i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _nan_from(
     theta_out: np.ndarray, omega_out: np.ndarray, cur_out: np.ndarray, u_out: np.ndarray, k0: int
 ) -> None:
@@ -349,7 +351,7 @@ MODE_SAFE_STOP = 2  # the reference is older than the extrapolation limit: u = -
 WIRE_STEP, WIRE_LO, WIRE_HI, WIRE_RAW_MIN, WIRE_RAW_MAX = range(5)  # a wire grid, see wire_value
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def wire_value(v: float, q: np.ndarray) -> float:
     """v as a frame carries it: clamped to [lo, hi], rounded (half to even) to raw = v / step,
     raw clamped to [raw_min, raw_max], then raw * step (the codec's encode and decode).
@@ -368,7 +370,7 @@ def wire_value(v: float, q: np.ndarray) -> float:
     return raw * q[WIRE_STEP]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_network(
     code: int,
     p: np.ndarray,
@@ -399,11 +401,11 @@ def run_network(
     """One scenario of n followers over K periods, each follower on its own view.
 
     code, p, adj, plant, elec (n, 2), x0 (n, 3) and the tables (n, S) as one scenario of
-    ``run_batch``; n_mem as there. Views per follower i (0-based) and tick k: mode (n, K+1) (MODE_*); theta0,
-    omega0 (n, K+1): the reference it uses (read in MODE_TRACKING only); nbr_tick (n, n, K+1):
-    the tick m <= k of follower j's latest state i has received (-1: none yet, i then uses j's
-    initial state, as a motor does before its first frame); q_angle, q_speed: the wire grids
-    of those state frames (WIRE_*). Safe stop: u = -stop_gain omega / b_nom[i]; a non-finite u
+    ``run_batch``; n_mem as there. Views per follower i (0-based) and tick k: mode (n, K+1)
+    (MODE_*); theta0, omega0 (n, K+1): the reference it uses (read in MODE_TRACKING only);
+    nbr_tick (n, n, K+1): the tick m <= k of follower j's latest state i has received (-1:
+    none yet, i then uses j's initial state, as a motor does before its first frame); q_angle,
+    q_speed: the wire grids of those state frames (WIRE_*). Safe stop: u = -stop_gain omega / b_nom[i]; a non-finite u
     is replaced by 0. Outputs at the ticks: theta_out, omega_out, cur_out, u_out (n, K+1),
     the state at the start of each period and the u held over it. Returns the first tick past
     ``limit`` (samples NaN from there) or -1.
@@ -449,7 +451,7 @@ def run_network(
     return -1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _neighbours(
     i: int,
     k: int,

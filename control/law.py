@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from canflock.control.compiled import Kernels, kernels_for
-from canflock.control.plugins import ControllerPlugin, plugin_of
+from canflock.control.plugins import BUILTIN, ControllerPlugin, PluginError, plugin_of
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,41 @@ def compile_group(controllers: Sequence[object]) -> Compiled:
 def listen_graph(controller: object, A: np.ndarray) -> np.ndarray:
     """The weights the controller's law listens with on adjacency A (contiguous float64)."""
     return np.ascontiguousarray(plugin_of(controller).graph(controller, A), dtype=np.float64)
+
+
+def check(controller: object, A: np.ndarray, theta0: np.ndarray, dt: float) -> None:
+    """Compile the law of ``controller`` now (or load it from numba's cache) and run it once
+    for follower 1 at the state theta0 (n+1,) at rest: PluginError with one sentence when its
+    step does not compile or raises. The built-in laws pass; a plugin is checked before a run
+    starts anything."""
+    from numba.core.errors import NumbaError
+
+    plugin = plugin_of(controller)
+    n = theta0.shape[0] - 1
+    try:
+        Law(controller, A, n, dt).warm_up(1, np.asarray(theta0, dtype=float), np.zeros(n + 1))
+    except NumbaError as exc:
+        raise PluginError(
+            f"controller {plugin.name!r}: its step does not compile: {_numba_reason(exc)}"
+        ) from None
+    except Exception as exc:  # the plugin's own code raised: one sentence, not a traceback
+        raise PluginError(
+            f"controller {plugin.name!r}: its step raised {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def check_plugin(controller: object, A: np.ndarray, theta0: np.ndarray, dt: float) -> None:
+    """``check`` for a plugin's controller; nothing for a built-in law (those are tested)."""
+    if plugin_of(controller) not in BUILTIN.values():
+        check(controller, A, theta0, dt)
+
+
+def _numba_reason(exc: Exception) -> str:
+    """The line of a numba error that says what is wrong (numba's message is a page)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    skip = ("Failed in nopython mode pipeline", "During:", "File ", "^", "raised from")
+    useful = [ln for ln in lines if not ln.startswith(skip) and not ln.startswith("<")]
+    return (useful or lines or [type(exc).__name__])[0]
 
 
 class Law:

@@ -29,7 +29,7 @@ from numba import njit
 from canflock.control.codes import P_UMAX
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def apf_force(e: float, k: float, d: float, d1: float, rho2: float, dead_zone: bool) -> float:
     """APF force f(e), eq. 8. e in rad.
 
@@ -44,7 +44,7 @@ def apf_force(e: float, k: float, d: float, d1: float, rho2: float, dead_zone: b
     return k * e + e / ((e + d) * (e + d))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def sat(v: float, limit: float) -> float:
     """v clamped to [-limit, limit]."""
     if v > limit:
@@ -144,7 +144,7 @@ def pid(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def apf_part(p: np.ndarray, adj: np.ndarray, theta: np.ndarray, out: np.ndarray) -> None:
     """The APF term sum_j A_ij f(theta_j - theta_i) of every follower along a trajectory.
 

@@ -63,7 +63,8 @@ class PluginError(ValueError):
 
 @dataclass(frozen=True)
 class ControllerPlugin:
-    """A controller: ``params`` (a dataclass whose instances are a scenario's controller),
+    """A controller: ``params`` (a dataclass of its own, whose instances are a scenario's
+    controller: the class says which plugin a scenario runs),
     ``step`` (the law, see ``canflock.control.laws`` for the signature) and ``memory`` (floats
     of per-follower memory the step may keep in ``mem``).
 
@@ -91,9 +92,16 @@ class ControllerPlugin:
             raise PluginError(
                 f"controller {self.name!r}: memory must be an int >= 0 (got {self.memory!r})"
             )
+        other = _BY_PARAMS.get(self.params)
+        if other is not None and other != self:
+            raise PluginError(
+                f"controller {self.name!r}: {self.params.__name__} is already the parameter "
+                f"class of controller {other.name!r}; give each controller a class of its own "
+                "(a subclass will do)"
+            )
         if "__pydantic_config__" not in vars(self.params):
             self.params.__pydantic_config__ = STRICT_DATA  # type: ignore[attr-defined]
-        _BY_PARAMS.setdefault(self.params, self)
+        _BY_PARAMS[self.params] = self
 
     @property
     def step_ref(self) -> str:
@@ -164,9 +172,7 @@ def check_signature(what: str, fn: Callable[..., Any]) -> None:
     except (TypeError, ValueError):
         raise PluginError(f"{what}: cannot read the step's signature") from None
     params = list(sig.parameters.values())
-    positional = [
-        p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-    ]
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     if len(positional) != len(STEP_PARAMETERS) or len(params) != len(positional):
         got = ", ".join(p.name for p in params)
         raise PluginError(

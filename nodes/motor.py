@@ -93,6 +93,7 @@ class MotorNode(NodeBase):
         self.samples = SampleLog(SAMPLE_COLUMNS)
         self.rx_log = SampleLog(RX_COLUMNS)
         self.safe_stops = 0
+        self.law_not_finite = 0  # calls of the law that gave NaN or inf (the first stops it)
         self.missed_periods = 0
         self.emcy_sent = 0
         self.clamped = 0
@@ -144,13 +145,15 @@ class MotorNode(NodeBase):
             u, self.status = 0.0, MotorStatus.WAITING
         else:
             ref_age = now - self.ref.rx_s
-            if ref_age <= self.rig.network.extrapolate_s:
+            if ref_age <= self.rig.network.extrapolate_s and not self.law_not_finite:
                 ref_theta = self.ref.theta + self.ref.omega * max(0.0, ref_age)
                 self._theta[0], self._omega[0] = ref_theta, self.ref.omega
                 self._theta[self.index], self._omega[self.index] = theta, omega
                 u = self.law(self.index, self._theta, self._omega)
                 late = ref_age > 1.5 / self.rig.reference_hz
                 self._set_status(MotorStatus.EXTRAPOLATING if late else MotorStatus.RUNNING)
+                if not math.isfinite(u):
+                    u = self._law_fault(u, omega)
             else:
                 u = -self.rig.network.stop_gain * omega / self.b_nom
                 self._set_status(MotorStatus.SAFE_STOP)
@@ -166,11 +169,21 @@ class MotorNode(NodeBase):
         nmt = NmtState.OPERATIONAL if self.status != MotorStatus.SAFE_STOP else NmtState.STOPPED
         self.heartbeat(now, nmt, self.status)
 
-    def _set_status(self, status: MotorStatus) -> None:
+    def _law_fault(self, u: float, omega: float) -> float:
+        """The law gave NaN or inf: count it, send an EMCY and stay in the safe stop for the
+        rest of the run (the law's memory may hold the bad value); the safe stop's u."""
+        self.law_not_finite += 1
+        self._set_status(MotorStatus.SAFE_STOP, quiet=True)
+        self.emcy(EmcyCode.USER_SOFTWARE, EmcyReason.LAW_NOT_FINITE, 1 if math.isnan(u) else 2)
+        self.emcy_sent += 1
+        return -self.rig.network.stop_gain * omega / self.b_nom
+
+    def _set_status(self, status: MotorStatus, quiet: bool = False) -> None:
         if status == self.status:
             return
         if status == MotorStatus.SAFE_STOP:
             self.safe_stops += 1
+        if status == MotorStatus.SAFE_STOP and not quiet:
             self.emcy(
                 EmcyCode.REFERENCE_TIMEOUT,
                 EmcyReason.REFERENCE_TIMEOUT,
@@ -264,6 +277,7 @@ class MotorNode(NodeBase):
             "periods": self.period,
             "final_status": self.status.name,
             "safe_stops": self.safe_stops,
+            "law_not_finite": self.law_not_finite,
             "missed_periods": self.missed_periods,
             "emcy_sent": self.emcy_sent,
             "frames_clamped": self.clamped,
@@ -273,7 +287,11 @@ class MotorNode(NodeBase):
 
     def report(self, loop: LoopStats | None) -> str:
         """The summary line: periods, final status and the loop's timing."""
-        return f"{self.name}: {self.period} periods, status {self.status.name}; {loop_line(loop)}"
+        fault = ", stopped: the law gave NaN or inf" if self.law_not_finite else ""
+        return (
+            f"{self.name}: {self.period} periods, status {self.status.name}{fault}; "
+            f"{loop_line(loop)}"
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Samples (per period) and received references (per frame) for the run folder."""

@@ -85,6 +85,7 @@ class EmcyCode(enum.IntEnum):
     SOFTWARE_OVERRUN = 0x6100  # software / loop overrun
     REFERENCE_TIMEOUT = 0x8130
     PROTOCOL_ERROR = 0x8200  # protocol / E2E error
+    USER_SOFTWARE = 0x6200  # the controller (a plugin's step) gave an unusable u
 
 
 class EmcyReason(enum.IntEnum):
@@ -96,6 +97,7 @@ class EmcyReason(enum.IntEnum):
     LOOP_OVERRUN = 4
     RESUMED = 5
     STATE_OUT_OF_RANGE = 6
+    LAW_NOT_FINITE = 7  # the control law returned NaN or inf: the motor stopped for good
 
 
 class StateFlags(enum.IntFlag):
