@@ -404,11 +404,11 @@ def run_network(
     ``run_batch``; n_mem as there. Views per follower i (0-based) and tick k: mode (n, K+1)
     (MODE_*); theta0, omega0 (n, K+1): the reference it uses (read in MODE_TRACKING only);
     nbr_tick (n, n, K+1): the tick m <= k of follower j's latest state i has received (-1:
-    none yet, i then uses j's initial state, as a motor does before its first frame); q_angle,
-    q_speed: the wire grids of those state frames (WIRE_*). Safe stop: u = -stop_gain omega /
-    b_nom[i]; a non-finite u is replaced by 0. Outputs at the ticks: theta_out, omega_out, cur_out, u_out (n, K+1),
-    the state at the start of each period and the u held over it. Returns the first tick past
-    ``limit`` (samples NaN from there) or -1.
+    none yet, i then uses j's initial state, as a motor does before its first frame);
+    q_angle, q_speed: the wire grids of those state frames (WIRE_*). Safe stop:
+    u = -stop_gain omega / b_nom[i]; a non-finite u is replaced by 0. Outputs at the ticks:
+    theta_out, omega_out, cur_out, u_out (n, K+1), the state at the start of each period and
+    the u held over it. Returns the first tick past ``limit`` (samples NaN from there) or -1.
     """
     n = x0.shape[0]
     K = u_out.shape[1] - 1
