@@ -162,7 +162,7 @@ def load_step(what: str, step: Callable[..., float] | str) -> Callable[..., floa
     if not callable(fn):
         raise PluginError(f"{what}: the step {fn!r} is not a function")
     check_signature(what, fn)
-    return fn  # type: ignore[no-any-return]
+    return fn
 
 
 def check_signature(what: str, fn: Callable[..., Any]) -> None:
