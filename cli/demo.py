@@ -206,6 +206,12 @@ def _print_summary(console: object, result: object) -> None:
             str(fr["lost"]),
         )
     console.print(table)
+    for name, st in s["nodes"].items():
+        if st and st.get("law_not_finite"):
+            console.print(
+                f"[red]{name}: its control law gave NaN or inf ({st['law_not_finite']} time(s)); "
+                "it went to its safe stop and stayed there (EMCY 0x6200)[/red]"
+            )
     bus = s.get("bus")
     if bus:
         console.print(

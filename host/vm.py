@@ -14,7 +14,8 @@ Two things make Python usable in there (measured on a 2-core host, software emul
   ``mksquashfs`` and kept in the cache directory until the trees change.
 - numba's cache is keyed on the CPU: the guest's CPU is qemu's, so every kernel would compile
   again, under emulation. The host compiles them for ``NUMBA_CPU_NAME=generic`` into the
-  cache directory ahead of the run and the guest loads them from a copy.
+  cache directory ahead of the run and the guest loads them from a copy; the generated kernel
+  modules (``canflock.control.compiled``) are read from where the host wrote them.
 
 Exit codes: the command's own; 2 a prerequisite is missing (each is named with how to
 install it); 124 the VM ran past ``timeout_s``; 125 the VM failed before the command
@@ -237,11 +238,22 @@ def ensure_image(tree: Path, cache_dir: Path, log: Callable[[str], None]) -> Pat
     return image
 
 
+def kernel_dir(cache_dir: Path) -> Path:
+    """Where the host writes the generated kernel modules for the guest: the same path in both
+    (numba's cache is keyed on the source file's path and time stamp)."""
+    return cache_dir / "kernels"
+
+
 def warm_numba(cache_dir: Path, log: Callable[[str], None]) -> Path:
     """Compile the project's kernels for a generic x86-64 CPU into ``cache_dir/numba``."""
     target = cache_dir / "numba"
     target.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(target))
+    env = dict(
+        os.environ,
+        NUMBA_CPU_NAME="generic",
+        NUMBA_CACHE_DIR=str(target),
+        CANFLOCK_KERNEL_DIR=str(kernel_dir(cache_dir)),
+    )
     log("vcan-vm: loading the compiled kernels for the guest's CPU (compiled once)")
     done = subprocess.run(
         [sys.executable, "-m", "canflock.rig.warm"],
@@ -294,6 +306,8 @@ def guest_script(
         "NUMBA_CPU_NAME": "generic",
         "NUMBA_CACHE_DIR": "/tmp/canflock-numba",
     }
+    if numba_cache is not None:  # the kernels the host generated, read where it wrote them
+        env["CANFLOCK_KERNEL_DIR"] = str(kernel_dir(numba_cache.parent))
     lines += ["mkdir -p /tmp/canflock-home /tmp/canflock-run /tmp/canflock-numba"]
     if numba_cache is not None:
         lines += [f"cp -r {q(str(numba_cache))}/. /tmp/canflock-numba/ 2>/dev/null || true"]

@@ -1,0 +1,98 @@
+"""A controller plugin on the motor nodes (stepped clock, virtual-time segment): it runs there
+unchanged, and a law that gives NaN stops its own motor with an EMCY while the others run on."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from canflock.protocol.ids import EmcyCode, EmcyReason, MotorStatus
+from canflock.rig import scenario_file as sf
+from tests.nodes.test_nodes_lockstep import Rig4
+
+MODULE = "canflock_test_node_laws"
+SOURCE = textwrap.dedent(
+    """
+    import math
+    from dataclasses import dataclass
+
+    from canflock.control.plugins import ControllerPlugin
+
+
+    @dataclass(frozen=True)
+    class Gains:
+        kp: float = 400.0
+        kd: float = 40.0
+        broken: int = 0  # this follower's law gives NaN once the reference passes 0.3 rad
+
+
+    def pd(p, i, theta, omega, w, mem, dt):
+        if i == p[2] and theta[0] > 0.3:
+            return math.nan
+        return p[0] * (theta[0] - theta[i]) + p[1] * (omega[0] - omega[i])
+
+
+    PD = ControllerPlugin("pd", Gains, pd)
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    folder = tmp_path_factory.mktemp("node-plugins")
+    (folder / f"{MODULE}.py").write_text(SOURCE)
+    sys.path.insert(0, str(folder))
+    try:
+        yield MODULE
+    finally:
+        sys.path.remove(str(folder))
+        sys.modules.pop(MODULE, None)
+
+
+def rig_with(module: str, broken: int) -> Rig4:
+    return Rig4(
+        sf.load_rig(
+            "set-a",
+            [
+                "scenario.duration_s=2.0",
+                f"controller.kind={module}:PD",
+                f"controller.broken={broken}",
+            ],
+        )
+    )
+
+
+def test_a_plugin_law_runs_on_the_motor_nodes(module: str) -> None:
+    r = rig_with(module, broken=0)
+    try:
+        r.start()
+        r.run(2.0)
+        assert all(m.status == MotorStatus.RUNNING for m in r.motors)
+        for m in r.motors:
+            s = m.samples.as_dict()
+            err = np.abs(s["ref_theta"] - s["theta"])[-100:]
+            assert np.nanmax(err) < 0.01  # a PD law tracks the sine
+    finally:
+        r.close()
+
+
+def test_a_law_that_gives_nan_stops_its_motor_and_the_rig_runs_on(module: str) -> None:
+    r = rig_with(module, broken=2)
+    try:
+        r.start()
+        r.run(2.0)
+        broken = r.motors[1]
+        assert broken.status == MotorStatus.SAFE_STOP and broken.law_not_finite == 1
+        assert np.isfinite(broken.samples.as_dict()["u"]).all()  # the safe stop's u, never NaN
+        assert broken.statistics(None)["law_not_finite"] == 1
+        assert "the law gave NaN or inf" in broken.report(None)
+        others = [m for k, m in enumerate(r.motors) if k != 1]
+        assert all(m.status == MotorStatus.RUNNING and m.law_not_finite == 0 for m in others)
+        emcy = [e for e in r.sup.emergencies if e["reason"] == EmcyReason.LAW_NOT_FINITE]
+        assert [(e["node"], e["code"]) for e in emcy] == [(2, EmcyCode.USER_SOFTWARE)]
+    finally:
+        r.close()
