@@ -89,6 +89,7 @@ def _run(args: argparse.Namespace) -> int:
         UsageError,
         check_bus_url,
         check_output_dir,
+        check_plugins,
         fail_usage,
     )
     from canflock.rig import scenario_file
@@ -105,6 +106,7 @@ def _run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--duration: must be > 0 (got {args.duration})")
             data.setdefault("scenario", {})["duration_s"] = float(args.duration)
         rig = scenario_file.rig_from_dict(data, label)
+        check_plugins(rig)
         if rig.network.gateway_hop and (args.no_zenoh or args.bus is not None):
             raise UsageError(
                 "network.gateway_hop: the followers' segment is joined over zenoh by gateways "
