@@ -253,6 +253,7 @@ def resolve(kind: str) -> ControllerPlugin:
             f"unknown controller {kind!r} (built in: {', '.join(BUILTIN)}; or an entry point "
             f"of {GROUP}, or module:attribute)"
         )
+    plugin.step_function()  # the step imports and has the signature, or one sentence now
     if not plugin._ref:
         plugin._ref.append(kind)
     _BY_NAME[kind] = plugin

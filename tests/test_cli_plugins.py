@@ -7,60 +7,19 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
 
+from tests.plugin_source import MODULE, SOURCE
+
 CANFLOCK = [sys.executable, "-m", "canflock.cli"]
-SOURCE = textwrap.dedent(
-    """
-    from dataclasses import dataclass
-
-    from canflock.control.plugins import ControllerPlugin
-
-
-    @dataclass(frozen=True)
-    class Gains:
-        kp: float = 400.0
-        kd: float = 40.0
-
-
-    def pd(p, i, theta, omega, w, mem, dt):
-        return p[0] * (theta[0] - theta[i]) + p[1] * (omega[0] - omega[i])
-
-
-    PD = ControllerPlugin("pd", Gains, pd)
-
-
-    class Odd(Gains):
-        pass
-
-
-    def odd(p, i, theta, omega, w, mem, dt):
-        return theta.no_such_attribute
-
-
-    NO_COMPILE = ControllerPlugin("odd", Odd, odd)
-
-
-    class Few(Gains):
-        pass
-
-
-    def few(p, i):
-        return 0.0
-
-
-    FEW = ControllerPlugin("few", Few, few)
-    """
-)
 
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     folder = tmp_path_factory.mktemp("cli-plugins")
-    (folder / "cli_test_laws.py").write_text(SOURCE)
+    (folder / f"{MODULE}.py").write_text(SOURCE)
     out = os.environ.copy()
     out["PYTHONPATH"] = os.pathsep.join(p for p in (str(folder), out.get("PYTHONPATH")) if p)
     return out
@@ -73,7 +32,7 @@ def run(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_simulate_runs_a_plugin_named_on_the_command_line(env: dict[str, str]) -> None:
-    out = run(env, "simulate", "set-a", "--set", "controller.kind=cli_test_laws:PD", "--json")
+    out = run(env, "simulate", "set-a", "--set", "controller.kind=canflock_test_laws:PD", "--json")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["metrics"]["diverged_at_s"] is None
@@ -84,9 +43,12 @@ def test_simulate_runs_a_plugin_named_on_the_command_line(env: dict[str, str]) -
     ("kind", "says"),
     [
         ("no_such_module_abc:PD", "cannot import 'no_such_module_abc'"),
-        ("cli_test_laws:NOPE", "module 'cli_test_laws' has no 'NOPE'"),
-        ("cli_test_laws:FEW", "the step must take (p, i, theta, omega, w, mem, dt)"),
-        ("cli_test_laws:NO_COMPILE", "its step does not compile: Unknown attribute"),
+        ("canflock_test_laws:NOPE", "module 'canflock_test_laws' has no 'NOPE'"),
+        (
+            "canflock_test_laws:WRONG_SIGNATURE",
+            "the step must take (p, i, theta, omega, w, mem, dt)",
+        ),
+        ("canflock_test_laws:NO_COMPILE", "its step does not compile: Unknown attribute"),
     ],
 )
 def test_a_bad_plugin_is_one_line_and_exit_2_before_anything_starts(

@@ -127,6 +127,22 @@ def test_no_package_imports_the_command_line() -> None:
     assert offenders == []
 
 
+def test_no_package_imports_the_example_plugins() -> None:
+    """examples/ is a user's package: canflock finds it by entry points, never by import."""
+    examples = {p.name for p in (ROOT / "examples").iterdir() if p.is_dir()}
+    names = {
+        d.name for e in examples for d in (ROOT / "examples" / e / "src").iterdir() if d.is_dir()
+    }
+    assert names  # the example package is there to be found
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in sources()
+        for name in imports(path)
+        if name.split(".")[0] in names
+    ]
+    assert offenders == []
+
+
 def graph() -> dict[str, set[str]]:
     """Module -> the canflock modules it imports (a package's __init__ is not an edge)."""
     edges: dict[str, set[str]] = {}

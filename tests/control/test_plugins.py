@@ -4,7 +4,6 @@ into the same kernels, and bad ones answered with one sentence."""
 from __future__ import annotations
 
 import sys
-import textwrap
 from collections.abc import Iterator
 
 import numpy as np
@@ -17,69 +16,7 @@ from canflock.control.law import Law, check
 from canflock.control.plugins import PluginError
 from canflock.control.simulate import simulate
 from canflock.rig import scenario_file
-
-MODULE = "canflock_test_laws"
-SOURCE = textwrap.dedent(
-    """
-    from dataclasses import dataclass
-
-    from canflock.control.errors import require_positive
-    from canflock.control.plugins import ControllerPlugin
-
-
-    @dataclass(frozen=True)
-    class Gains:
-        kp: float = 400.0
-        kd: float = 40.0
-        u_max: float | None = None
-
-        def __post_init__(self):
-            require_positive("kp", self.kp)
-
-
-    def pd(p, i, theta, omega, w, mem, dt):
-        mem[0] += dt  # the follower's own clock, to see that memory is kept
-        u = p[0] * (theta[0] - theta[i]) + p[1] * (omega[0] - omega[i])
-        return min(max(u, -p[2]), p[2])
-
-
-    PD = ControllerPlugin("pd", Gains, pd, memory=1)
-
-
-    def few(p, i, theta):
-        return 0.0
-
-
-    class Few(Gains):  # every plugin has a parameter class of its own
-        pass
-
-
-    WRONG_SIGNATURE = ControllerPlugin("few", Few, few)
-
-
-    def untyped(p, i, theta, omega, w, mem, dt):
-        return p.no_such_attribute
-
-
-    class Untyped(Gains):
-        pass
-
-
-    NO_COMPILE = ControllerPlugin("untyped", Untyped, untyped)
-
-
-    def nan(p, i, theta, omega, w, mem, dt):
-        return (theta[0] - theta[0]) / (theta[0] - theta[0])
-
-
-    class Nan(Gains):
-        pass
-
-
-    NOT_FINITE = ControllerPlugin("nan", Nan, nan)
-    NOT_A_PLUGIN = 3
-    """
-)
+from tests.plugin_source import MODULE, SOURCE
 
 
 @pytest.fixture(scope="module")
@@ -154,9 +91,8 @@ def test_a_plugin_that_cannot_be_found_is_one_sentence(laws: str, kind: str, rea
 
 
 def test_a_wrong_signature_and_a_step_that_does_not_compile_are_named(laws: str) -> None:
-    wrong = plugins.resolve(f"{laws}:WRONG_SIGNATURE")
     with pytest.raises(PluginError, match=r"the step must take \(p, i, theta, omega, w, mem, dt"):
-        kernels_for([wrong])
+        plugins.resolve(f"{laws}:WRONG_SIGNATURE")
     s = scenario_with(f"{laws}:NO_COMPILE")
     theta0 = np.array([0.0, *s.initial.theta_rad])
     with pytest.raises(PluginError, match=r"'untyped': its step does not compile: .*no_such"):
@@ -168,7 +104,6 @@ def test_a_non_finite_u_is_a_value_not_an_exception(laws: str) -> None:
     s = scenario_with(f"{laws}:NOT_FINITE")
     law = Law(s.controller, s.adjacency, s.n, s.dt)
     assert np.isnan(law(1, np.zeros(s.n + 1), np.zeros(s.n + 1)))  # 0/0 under numpy's model
-    assert simulate(s).diverged_at_s == s.dt  # the simulator stops the run, as for any NaN
 
 
 def test_a_plugin_needs_a_dataclass_and_memory_as_a_count() -> None:

@@ -4,10 +4,23 @@ its entry points: both laws run in the lockstep simulator and do what they claim
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from canflock.control import plugins
-from canflock.control.simulate import simulate
+from canflock.control.simulate import Trajectory, simulate, simulate_batch
 from canflock.rig import scenario_file
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, Trajectory]:
+    """Both laws in one batch: one kernel holds them both (one compilation)."""
+    scenarios = {
+        "super_twisting": scenario_file.load("set-a", ["controller.kind=super_twisting"]),
+        "consensus": scenario_file.load(
+            "set-a", ["controller.kind=consensus", "topology.kind=chain"]
+        ),
+    }
+    return dict(zip(scenarios, simulate_batch(list(scenarios.values())), strict=True))
 
 
 def jump_p99(traj: object) -> float:
@@ -25,9 +38,11 @@ def test_the_laws_are_found_by_their_entry_point_names() -> None:
     assert plugins.kind_of(s.controller) == "super_twisting"
 
 
-def test_super_twisting_converges_without_the_chattering_of_apf_smc() -> None:
+def test_super_twisting_converges_without_the_chattering_of_apf_smc(
+    runs: dict[str, Trajectory],
+) -> None:
     smc = simulate(scenario_file.load("set-a"))
-    sta = simulate(scenario_file.load("set-a", ["controller.kind=super_twisting"]))
+    sta = runs["super_twisting"]
     assert sta.diverged_at_s is None and max(sta.summary().steady) < 1e-3
     # u of APF + SMC jumps by 2 k2 almost every period; the super-twisting u is continuous
     # (in discrete time it moves by about beta dt a period)
@@ -36,7 +51,6 @@ def test_super_twisting_converges_without_the_chattering_of_apf_smc() -> None:
     assert (tv_sta < 0.05 * tv_smc).all()
 
 
-def test_consensus_tracks_on_a_chain_of_neighbours() -> None:
-    s = scenario_file.load("set-a", ["controller.kind=consensus", "topology.kind=chain"])
-    traj = simulate(s)
+def test_consensus_tracks_on_a_chain_of_neighbours(runs: dict[str, Trajectory]) -> None:
+    traj = runs["consensus"]
     assert traj.diverged_at_s is None and max(traj.summary().steady) < 0.02

@@ -4,7 +4,6 @@ unchanged, and a law that gives NaN stops its own motor with an EMCY while the o
 from __future__ import annotations
 
 import sys
-import textwrap
 from collections.abc import Iterator
 
 import numpy as np
@@ -13,32 +12,7 @@ import pytest
 from canflock.protocol.ids import EmcyCode, EmcyReason, MotorStatus
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
-
-MODULE = "canflock_test_node_laws"
-SOURCE = textwrap.dedent(
-    """
-    import math
-    from dataclasses import dataclass
-
-    from canflock.control.plugins import ControllerPlugin
-
-
-    @dataclass(frozen=True)
-    class Gains:
-        kp: float = 400.0
-        kd: float = 40.0
-        broken: int = 0  # this follower's law gives NaN once the reference passes 0.3 rad
-
-
-    def pd(p, i, theta, omega, w, mem, dt):
-        if i == p[2] and theta[0] > 0.3:
-            return math.nan
-        return p[0] * (theta[0] - theta[i]) + p[1] * (omega[0] - omega[i])
-
-
-    PD = ControllerPlugin("pd", Gains, pd)
-    """
-)
+from tests.plugin_source import MODULE, SOURCE
 
 
 @pytest.fixture(scope="module")
