@@ -68,9 +68,12 @@ def test_auto_without_an_adapter_draws_with_matplotlib(
     assert size_of(png) == (640, 480) and no_partial(tmp_path)
 
 
-def test_auto_here_follows_the_detection(rrd: Path, tmp_path: Path) -> None:
-    if vulkan.available():
-        pytest.skip("a Vulkan adapter here: the viewer's path (tests marked viewer)")
+def test_auto_without_a_driver_follows_the_detection(
+    rrd: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # no Vulkan driver on any machine: the loader is pointed at a manifest that is not there
+    monkeypatch.setenv("VK_DRIVER_FILES", str(tmp_path / "no-driver.json"))
+    assert not vulkan.available()
     shot = snap.take_snapshot(rrd, tmp_path / "out.png", "400x300")
     assert shot.renderer == snap.PLOT and shot.reason.startswith("no Vulkan adapter")
     assert size_of(tmp_path / "out.png") == (400, 300)
@@ -148,10 +151,11 @@ def test_viewer_only_fails_without_its_binary(
 
 @pytest.mark.slow
 def test_the_real_viewer_without_an_adapter_says_no_render_context(
-    rrd: Path, tmp_path: Path
+    rrd: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    if vulkan.available():
-        pytest.skip("a Vulkan adapter here: the viewer renders")
+    # the real viewer, with the Vulkan loader pointed at no driver (any machine; the manifest
+    # named is never written)
+    monkeypatch.setenv("VK_DRIVER_FILES", str(tmp_path / "no-driver.json"))
     with pytest.raises(snap.NoRenderContextError, match="render context"):
         snap.snapshot(rrd, tmp_path / "out.png", "400x300", 60.0, renderer="viewer")
     assert not list(tmp_path.iterdir())  # no picture, no partial one
