@@ -250,8 +250,8 @@ def resolve(kind: str) -> ControllerPlugin:
     )
     if plugin is None:
         raise PluginError(
-            f"unknown controller {kind!r} (built in: {', '.join(BUILTIN)}; or an entry point "
-            f"of {GROUP}, or module:attribute)"
+            f"unknown kind {kind!r} (choose from {', '.join(BUILTIN)}, an entry point of "
+            f"{GROUP} or module:attribute)"
         )
     plugin.step_function()  # the step imports and has the signature, or one sentence now
     if not plugin._ref:

@@ -82,7 +82,7 @@ def test_the_plugins_parameters_are_checked_like_every_table(laws: str) -> None:
         ("no_such_module_xyz:PD", r"cannot import 'no_such_module_xyz' \(ModuleNotFoundError"),
         ("{m}:NOPE", r"module 'canflock_test_laws' has no 'NOPE'"),
         ("{m}:NOT_A_PLUGIN", r"3 is not a canflock ControllerPlugin"),
-        ("super_law", r"unknown controller 'super_law' \(built in: open_loop, apf"),
+        ("super_law", r"unknown kind 'super_law' \(choose from open_loop, apf"),
     ],
 )
 def test_a_plugin_that_cannot_be_found_is_one_sentence(laws: str, kind: str, reason: str) -> None:
