@@ -67,6 +67,7 @@ class OpenLoop:
     u_max: float | None = None
     kind: Literal["open_loop"] = "open_loop"
 
+    code: ClassVar[int] = 0  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def pack(self) -> np.ndarray:
@@ -94,6 +95,7 @@ class APF:
     u_max: float | None = None
     kind: Literal["apf"] = "apf"
 
+    code: ClassVar[int] = 1  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -136,6 +138,7 @@ class APFSMC:
     u_max: float | None = None
     kind: Literal["apf_smc"] = "apf_smc"
 
+    code: ClassVar[int] = 2  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -189,6 +192,7 @@ class MasterSlavePID:
     u_max: float | None = None
     kind: Literal["pid"] = "pid"
 
+    code: ClassVar[int] = 3  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:
@@ -217,6 +221,7 @@ class _CoupledPID:
     kcd: float = 20.0
     u_max: float | None = None
 
+    code: ClassVar[int] = 3  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
     def __post_init__(self) -> None:

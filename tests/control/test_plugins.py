@@ -63,7 +63,8 @@ def test_the_built_in_laws_come_first_in_every_kernel(laws: str) -> None:
     mine = kernels_for([plugins.resolve(f"{laws}:PD")])
     assert builtin.steps == BUILTIN_STEPS and mine.steps == (*BUILTIN_STEPS, f"{laws}:pd")
     assert mine.path != builtin.path and mine.path.read_text() == source(mine.steps)
-    assert builtin.code(plugins.resolve("apf_smc")) == 2
+    for name, plugin in plugins.BUILTIN.items():  # the classes' codes (results.json has them)
+        assert builtin.code(plugin) == plugin.params.code, name
     assert mine.code(plugins.resolve(f"{laws}:PD")) == len(BUILTIN_STEPS)
 
 
