@@ -16,6 +16,10 @@ from tests.plugin_source import MODULE, SOURCE
 CANFLOCK = [sys.executable, "-m", "canflock.cli"]
 
 
+#: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plugin-kernels")
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     folder = tmp_path_factory.mktemp("cli-plugins")

@@ -18,6 +18,9 @@ from canflock.control.simulate import simulate
 from canflock.rig import scenario_file
 from tests.plugin_source import MODULE, SOURCE
 
+#: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plugin-kernels")
+
 
 @pytest.fixture(scope="module")
 def laws(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:

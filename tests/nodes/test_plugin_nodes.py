@@ -14,6 +14,9 @@ from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
 from tests.plugin_source import MODULE, SOURCE
 
+#: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plugin-kernels")
+
 
 @pytest.fixture(scope="module")
 def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
