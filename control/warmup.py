@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from canflock.control.controllers import outputs
-from canflock.control.kernel import apf_force
-from canflock.control.law import Law
+from canflock.control.law import Law, outputs
+from canflock.control.laws import apf_force
 from canflock.control.netsim import ideal_views, simulate_network
 from canflock.control.plant_runner import PlantRunner
 from canflock.control.scenario import Scenario

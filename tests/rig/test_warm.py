@@ -5,32 +5,46 @@ from __future__ import annotations
 import pytest
 from numba.core.registry import CPUDispatcher
 
-from canflock.control import kernel
+from canflock.control import kernel, laws
+from canflock.control.compiled import kernels_for
 from canflock.control.warmup import compile_kernels
 from canflock.rig import warm
 from canflock.rig.scenario_file import load_rig
 
-# the kernels canflock and its tests call from Python: each is an entry of numba's cache
-ENTRIES = {
-    "plant_advance", "apf_force", "law_one", "law_all", "run_batch", "run_network", "apf_part",
-}  # fmt: skip
+# the kernels canflock and its tests call from Python: each is an entry of numba's cache. The
+# generated kernel module of the built-in laws (canflock.control.compiled) ...
+ENTRIES = {"law_one", "law_all", "run_batch", "run_network"}
+# ... the plant step of a motor process, from the kernel template itself ...
+KERNEL_ENTRIES = {"plant_advance"}
+# ... and the compiled parts of the built-in laws (canflock.control.laws)
+LAW_ENTRIES = {"apf_force", "apf_part"}
 # not inlined, called only from the entries: compiled (and cached) with them
 CALLEES = {"rk4_reduced", "rk4_electrical"}
 
 
-def test_every_kernel_called_from_python_is_compiled() -> None:
-    assert warm.main(["set-a"]) == 0
-    compiled = {
-        name for name, f in vars(kernel).items() if isinstance(f, CPUDispatcher) and f.signatures
+def compiled(module: object) -> set[str]:
+    return {
+        name for name, f in vars(module).items() if isinstance(f, CPUDispatcher) and f.signatures
     }
-    assert compiled >= ENTRIES
-    # a new kernel that is not inlined needs its place here and in the warm-up
-    not_inlined = {
+
+
+def not_inlined(module: object) -> set[str]:
+    return {
         name
-        for name, f in vars(kernel).items()
+        for name, f in vars(module).items()
         if isinstance(f, CPUDispatcher) and f.targetoptions.get("inline") != "always"
     }
-    assert not_inlined <= ENTRIES | CALLEES
+
+
+def test_every_kernel_called_from_python_is_compiled() -> None:
+    assert warm.main(["set-a"]) == 0
+    module = kernels_for(()).module
+    assert compiled(module) >= ENTRIES
+    assert compiled(laws) >= LAW_ENTRIES
+    assert compiled(kernel) >= KERNEL_ENTRIES
+    # a new kernel that is not inlined needs its place here and in the warm-up
+    assert not_inlined(module) <= ENTRIES | CALLEES
+    assert not_inlined(laws) <= LAW_ENTRIES
 
 
 @pytest.mark.parametrize("argv", [["a", "b"], ["no-such-preset"], ["--part", "all"]])
