@@ -70,6 +70,9 @@ class OpenLoop:
     code: ClassVar[int] = 0  # its step's place in compiled.BUILTIN_STEPS
     __pydantic_config__: ClassVar = STRICT_DATA
 
+    def __post_init__(self) -> None:
+        _u_max(self.u_max)
+
     def pack(self) -> np.ndarray:
         p = np.zeros(N_PARAMS)
         p[P_UMAX], p[1] = _u_max(self.u_max), self.u

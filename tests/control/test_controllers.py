@@ -14,6 +14,7 @@ from canflock.control.controllers import (
     RelativeCoupling,
     continuous_rho2,
 )
+from canflock.control.errors import ParamError
 from canflock.control.law import outputs
 from canflock.control.topology import Topology, chain, complete, star
 
@@ -188,3 +189,9 @@ def test_open_loop_constant_and_saturated() -> None:
     np.testing.assert_array_equal(outputs(OpenLoop(u=5.0), A_STAR, THETA, OMEGA), 5.0)
     np.testing.assert_array_equal(outputs(OpenLoop(u=5.0, u_max=0.3), A_STAR, THETA, OMEGA), 0.3)
     np.testing.assert_array_equal(outputs(OpenLoop(u=-5.0, u_max=0.3), A_STAR, THETA, OMEGA), -0.3)
+
+
+def test_open_loop_refuses_a_u_max_of_zero_when_made() -> None:
+    """As every law does: a scenario file with u_max = 0 fails its check, not its run."""
+    with pytest.raises(ParamError, match="u_max"):
+        OpenLoop(u=1.0, u_max=0.0)
