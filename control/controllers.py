@@ -61,7 +61,10 @@ def _check_apf(k: float, d: float, d1: float, rho2: float | None, kname: str) ->
 
 @dataclass(frozen=True)
 class OpenLoop:
-    """u = constant (tests and open-loop experiments)."""
+    """u = constant (tests and open-loop experiments).
+
+    u: the constant command; u_max: the saturation of u (unset: none).
+    """
 
     u: float = 0.0
     u_max: float | None = None
@@ -86,8 +89,12 @@ class OpenLoop:
 class APF:
     """Artificial potential field controller, eq. 8: u_i = sum_j A_ij f(theta_j - theta_i).
 
-    For the paper's star graph that is u = f(e1). rho2 defaults to the continuity value
-    (``continuous_rho2``); dead_zone=True keeps f = 0 for |e| >= d as printed.
+    For the paper's star graph that is u = f(e1).
+
+    k: the gain of f(e) = k e + e/(e+d)^2 on [-d1, d); d: the range of the potential, rad;
+    d1: below -d1 the force is the constant -rho2, rad; rho2: that constant (unset: the
+    continuity value ``continuous_rho2``); dead_zone: true keeps f = 0 for |e| >= d as
+    printed, false continues the formula; u_max: the saturation of u (unset: none).
     """
 
     k: float
@@ -127,6 +134,11 @@ class APFSMC:
     e1 = -d; the eq. 8 form is used instead). sw is sgn (as printed) or the boundary layer
     sat(s/phi). On a general graph e1, e2 are the in-neighbour weighted means of
     theta_j - theta_i and omega_j - omega_i (the leader error for the star).
+
+    k1: the APF force's gain (k of ``apf``); d: as for ``apf``; d1: as for ``apf``; k2: the
+    switching gain; c: the slope of the sliding surface s; rho2: as for ``apf``; dead_zone: as
+    for ``apf``; switching: sw, sgn or sat; phi: the boundary layer's width; u_max: the
+    saturation of u (unset: none).
     """
 
     k1: float
@@ -187,7 +199,11 @@ def _check_pid(kp: float, ki: float, kd: float) -> None:
 @dataclass(frozen=True)
 class MasterSlavePID:
     """Master-slave PD/PID: every follower tracks the leader alone,
-    u = kp e1 + ki int(e1) + kd e2 (clamping anti-windup under u_max)."""
+    u = kp e1 + ki int(e1) + kd e2 (clamping anti-windup under u_max).
+
+    kp: the proportional gain; ki: the integral gain; kd: the gain of the speed error e2;
+    u_max: the saturation of u (unset: none).
+    """
 
     kp: float = 400.0
     ki: float = 100.0
@@ -215,7 +231,12 @@ class MasterSlavePID:
 class _CoupledPID:
     """Master-slave PID plus coupling to other followers: for each j the controller's graph
     links to, w_ij (kc (theta_j - theta_i) + kcd (omega_j - omega_i)). The schemes differ by
-    that graph (``graph``)."""
+    that graph (``graph``).
+
+    kp: the proportional gain; ki: the integral gain; kd: the gain of the speed error e2;
+    kc: the coupling gain of the angle differences; kcd: the coupling gain of the speed
+    differences; u_max: the saturation of u (unset: none).
+    """
 
     kp: float = 400.0
     ki: float = 100.0

@@ -27,7 +27,10 @@ def _motor_mask(motors: tuple[int, ...], n: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LoadStep:
-    """T_L = torque_nm for t >= time_s on the listed followers (all when empty)."""
+    """T_L = torque_nm for t >= time_s on the listed followers (all when empty).
+
+    motors: the followers it acts on (numbers from 1; empty: all).
+    """
 
     time_s: float
     torque_nm: float
@@ -47,7 +50,10 @@ class LoadStep:
 
 @dataclass(frozen=True)
 class LoadSinusoid:
-    """T_L = torque_nm sin(frequency t + phase) on the listed followers (all when empty)."""
+    """T_L = torque_nm sin(frequency t + phase) on the listed followers (all when empty).
+
+    motors: the followers it acts on (numbers from 1; empty: all).
+    """
 
     torque_nm: float
     frequency_rad_s: float = 1.0

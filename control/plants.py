@@ -54,7 +54,7 @@ class MotorParams:
     """Nominal parameters of one DC motor (a row of Table 1).
 
     R_ohm: armature resistance; km_nm_a: torque constant; ce_v_s: back-EMF constant;
-    J_kgm2: rotor inertia; ku: drive gain. a and b follow eq. 11.
+    J_kgm2: rotor inertia; ku: drive gain. The nominal a and b follow eq. 11.
     """
 
     name: str

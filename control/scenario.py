@@ -44,7 +44,11 @@ class Rates:
 
 @dataclass(frozen=True)
 class Initial:
-    """Initial follower state. Empty omega/current mean zeros (the paper gives no speeds)."""
+    """Initial follower state. Empty omega/current mean zeros (the paper gives no speeds).
+
+    theta_rad: angles, rad; omega_rad_s: speeds, rad/s; current_a: armature currents of the
+    electrical plant, A.
+    """
 
     theta_rad: tuple[float, ...] = PAPER_THETA0
     omega_rad_s: tuple[float, ...] = ()
@@ -77,6 +81,10 @@ class Scenario:
     """One rig: followers, plant, variation, load, reference, graph, controller, rates.
 
     duration_s is the simulated (or run) time; metrics.horizon_s defaults to it.
+
+    name: what the command line's output and the reports call the scenario; description: one
+    line about it (``canflock scenario list`` shows it); seed: the scenario's seed (a sweep
+    sets it for each repetition; random-walk components and bus faults take their own).
     """
 
     name: str = "scenario"

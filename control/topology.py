@@ -63,7 +63,8 @@ class Topology:
     """A directed weighted graph over the leader (node 0) and followers 1..n.
 
     kind: a named shape (star, chain, ring, complete) or ``custom`` with an explicit
-    ``adjacency`` ((n+1) x (n+1), row i = in-neighbours of i). ``follower_coupling`` adds, on
+    ``adjacency`` ((n+1) x (n+1), row i = in-neighbours of i); weight: the weight of the named
+    shape's edges; adjacency: the graph of ``custom``. ``follower_coupling`` adds, on
     top of the named shape, edges of that weight between neighbouring followers in both
     directions (flocking: every follower feels the APF force of its neighbours, 1-2, 2-3, ...).
     """

@@ -72,7 +72,11 @@ def _scaled(
 
 @dataclass(frozen=True)
 class Sinusoid:
-    """Delta = amplitude sin(frequency t + phase), times the nominal value if relative."""
+    """Delta = amplitude sin(frequency t + phase), times the nominal value if relative.
+
+    target: the parameter it varies, a or b (eq. 11); motors: the followers it applies to
+    (numbers from 1; empty: all).
+    """
 
     target: Target
     amplitude: float
@@ -97,7 +101,11 @@ class Sinusoid:
 
 @dataclass(frozen=True)
 class Step:
-    """Delta = amplitude for t >= time_s (0 before), times the nominal value if relative."""
+    """Delta = amplitude for t >= time_s (0 before), times the nominal value if relative.
+
+    target: the parameter it varies, a or b (eq. 11); motors: the followers it applies to
+    (numbers from 1; empty: all).
+    """
 
     target: Target
     time_s: float
@@ -126,6 +134,9 @@ class RandomWalk:
 
     sigma is in units of the parameter per sqrt(s) (times the nominal value if relative).
     Each follower gets its own stream, derived from (seed, follower id).
+
+    target: the parameter it varies, a or b (eq. 11); motors: the followers it applies to
+    (numbers from 1; empty: all).
     """
 
     target: Target

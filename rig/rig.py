@@ -100,7 +100,10 @@ LeaderKind = Literal["ideal", "motor"]
 class Leader:
     """The leader: ``ideal`` broadcasts f(t) of the scenario's reference; ``motor`` (the paper's
     M0) runs its own plant (fixed parameters) and ``controller`` tracking f(t), and broadcasts
-    its measured angle and speed."""
+    its measured angle and speed.
+
+    kind: ideal or motor; theta0_rad: the initial angle of a motor leader, rad.
+    """
 
     kind: LeaderKind = "ideal"
     motor: MotorParams = TABLE1[0]

@@ -107,6 +107,8 @@ class Interference:
     Sends ``arbitration_id`` with ``dlc`` bytes every ``period_s``, or often enough to take
     ``share`` of the bandwidth (0 < share <= 1; share 1 with a low id is a babbling idiot),
     between start_s and stop_s (None: to the end).
+
+    name: the interfering node's name.
     """
 
     arbitration_id: int
@@ -189,6 +191,7 @@ class Faults:
 class BusConfig:
     """A bus: its URL, bit timing and (for simbus) the fault model.
 
+    url: the bus, socketcan:<ifname>, virtual:<name> or simbus:<name> (``sim_bus.url``);
     bitrate: nominal (arbitration) bit rate in bit/s (classic CAN stops at 1 Mbit/s; higher
     values model a faster segment, e.g. for broker throughput tests); data_bitrate: CAN FD data
     phase;
