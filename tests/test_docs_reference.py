@@ -1,12 +1,14 @@
 """The documentation site: docs/reference/scenario.md and sweep.md are what the validation code
 prints (regenerate them with ``python -m canflock.rig.reference scenario|sweep``), every bound
-they state is the validator's."""
+they state is the validator's, and ``mkdocs build --strict`` builds the site."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import re
+import subprocess
+import sys
 import tomllib
 import typing
 from importlib import resources
@@ -243,3 +245,24 @@ def test_the_values_of_an_axis_kind_are_checked_as_the_page_says(
     path.write_text(tomli_w.dumps({"base": "set-a", "axis": [axis]}))
     with pytest.raises(sweep.SweepError, match="values"):
         sweep.load_sweep(str(path))
+
+
+# --- the site -------------------------------------------------------------------------------------
+
+
+def test_the_site_builds_in_strict_mode(tmp_path: Path) -> None:
+    pytest.importorskip("mkdocs")
+    site = tmp_path / "site"
+    done = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+        cwd=ROOT,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (site / "index.html").is_file()
+    assert (site / "reference" / "scenario" / "index.html").is_file()
+    assert (site / "reference" / "sweep" / "index.html").is_file()
+    assert (site / "reference" / "cli" / "index.html").is_file()
