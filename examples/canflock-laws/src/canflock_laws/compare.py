@@ -461,7 +461,7 @@ def plot(sweep: dict[str, list[dict[str, Any]]], path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6.4, 4.0))
+    fig = Figure(figsize=(7.2, 4.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     for name, runs in sweep.items():
@@ -473,8 +473,7 @@ def plot(sweep: dict[str, list[dict[str, Any]]], path: Path) -> None:
     ax.set_ylabel("J")
     ax.set_title(f"{PRESET}, virtual mode: J against the bus delay")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
+    fig.legend(loc="outside right upper")
     fig.savefig(path, dpi=120)
 
 
