@@ -168,7 +168,8 @@ def clean(x: float | None) -> float | None:
 
 def mean_or_none(values: Sequence[float | None]) -> float | None:
     """The mean, None if any value is None (inf)."""
-    return None if any(v is None for v in values) else clean(float(np.mean(values)))
+    finite = [v for v in values if v is not None]
+    return None if len(finite) < len(values) else clean(float(np.mean(finite)))
 
 
 def skip_s(duration_s: float) -> float:
@@ -231,7 +232,7 @@ def run_lockstep(duration_s: float) -> dict[str, dict[str, Any]]:
     print(f"lockstep: {len(LAWS)} laws, {duration_s:g} s (compiling on a first run)", flush=True)
     for law, traj in zip(LAWS, simulate_batch(scenarios), strict=True):
         sm = traj.summary()
-        row = {
+        row: dict[str, Any] = {
             "J": clean(sm.J),
             "sync_reading": sm.sync_reading,
             "weight": sm.weight,
