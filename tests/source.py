@@ -6,7 +6,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: every folder that installs as a canflock package, lowest layer first
-PACKAGES = ("protocol", "control", "sim_bus", "rig", "recording", "nodes", "studies", "host", "cli")
+PACKAGES = (
+    "protocol", "control", "sim_bus", "rig", "recording", "nodes", "studies", "host", "cli", "api",
+)  # fmt: skip
 
 
 def sources() -> list[Path]:

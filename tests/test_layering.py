@@ -35,6 +35,10 @@ ALLOWED: dict[str, set[str]] = {
         "protocol", "control", "sim_bus", "rig", "recording", "nodes", "studies", "host",
         "can", "numpy", "rich", "rerun",
     },
+    "api": {
+        "protocol", "control", "sim_bus", "rig", "recording", "nodes", "studies",
+        "can", "numpy", "zenoh", "rerun", "pyarrow", "matplotlib", "jinja2", "tomli_w", "pydantic",
+    },
 }  # fmt: skip
 #: standard-library I/O that the pure packages must not touch
 FORBIDDEN_STDLIB = {
