@@ -12,7 +12,7 @@ Example::
     print("J =", traj.summary().J)
     result = api.run_rig(loaded, Path("runs/mine"), 2.0, zenoh=False)  # the real processes
     run = api.read_run(result.run)                           # every node's samples
-    print(result.exit_code, sorted(run.nodes), run.summary["J"] if run.summary else None)
+    print(result.exit_code, sorted(run.nodes), run.summary["metrics"]["demo"]["J"])
     api.run_sweep("loss", Path("runs/loss"))                 # a shipped sweep, virtual time
 
 ``load`` returns a ``Loaded``: the validated ``Rig`` together with the scenario data it was
