@@ -7,19 +7,22 @@ Example::
     from pathlib import Path
     from canflock import api
 
-    loaded = api.load("set-a", ["controller.k2=30"])        # a preset or a TOML file
-    traj = api.simulate(loaded)                              # the lockstep simulator
-    print("J =", traj.summary().J)
-    result = api.run_rig(loaded, Path("runs/mine"), 2.0, zenoh=False)  # the real processes
-    run = api.read_run(result.run)                           # every node's samples
-    print(result.exit_code, sorted(run.nodes), run.summary["metrics"]["demo"]["J"])
-    api.run_sweep("loss", Path("runs/loss"))                 # a shipped sweep, virtual time
+    if __name__ == "__main__":  # run_rig and run_sweep start processes
+        loaded = api.load("set-a", ["controller.k2=30"])        # a preset or a TOML file
+        traj = api.simulate(loaded)                              # the lockstep simulator
+        print("J =", traj.summary().J)
+        result = api.run_rig(loaded, Path("runs/mine"), 2.0, zenoh=False)  # the real processes
+        run = api.read_run(result.run)                           # every node's samples
+        print(result.exit_code, sorted(run.nodes), run.summary["metrics"]["demo"]["J"])
+        api.run_sweep("loss", Path("runs/loss"))                 # a shipped sweep, virtual time
 
 ``load`` returns a ``Loaded``: the validated ``Rig`` together with the scenario data it was
 built from, because the rig's processes read that data (the run folder's scenario.toml);
 ``simulate`` takes a ``Loaded``, a ``Rig`` or a ``Scenario``, ``run_rig`` a ``Loaded``.
 A bad scenario or override raises ``ScenarioFileError`` (a ValueError), a bad sweep
-``SweepError``, an unreadable recording ``RecordingError``.
+``SweepError``, an unreadable recording ``RecordingError``. ``run_rig`` and ``run_sweep``
+start processes (a fork server, a pool): in a script, call them under
+``if __name__ == "__main__":`` as any multiprocessing program does.
 """
 
 from __future__ import annotations
