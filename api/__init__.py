@@ -7,7 +7,7 @@ Example::
     from pathlib import Path
     from canflock import api
 
-    if __name__ == "__main__":  # run_rig and run_sweep start processes
+    if __name__ == "__main__":  # run_sweep starts a pool of spawned processes
         loaded = api.load("set-a", ["controller.k2=30"])        # a preset or a TOML file
         traj = api.simulate(loaded)                              # the lockstep simulator
         print("J =", traj.summary().J)
@@ -20,9 +20,10 @@ Example::
 built from, because the rig's processes read that data (the run folder's scenario.toml);
 ``simulate`` takes a ``Loaded``, a ``Rig`` or a ``Scenario``, ``run_rig`` a ``Loaded``.
 A bad scenario or override raises ``ScenarioFileError`` (a ValueError), a bad sweep
-``SweepError``, an unreadable recording ``RecordingError``. ``run_rig`` and ``run_sweep``
-start processes (a fork server, a pool): in a script, call them under
-``if __name__ == "__main__":`` as any multiprocessing program does.
+``SweepError``, an unreadable recording ``RecordingError``. ``run_sweep`` runs its points in
+a pool of spawned processes, which import the calling script again: in a script, call it under
+``if __name__ == "__main__":`` as any multiprocessing program does (``run_rig``'s nodes do not
+import the script).
 """
 
 from __future__ import annotations
