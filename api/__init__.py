@@ -99,9 +99,13 @@ def load(source: str | Path, overrides: Sequence[str] = ()) -> Loaded:
 def simulate(what: Loaded | Rig | Scenario) -> Trajectory:
     """The lockstep simulation of a scenario (of a loaded one, or of a rig); ``.summary()``
     of the result has the metrics (J, convergence, chattering)."""
+    from canflock.rig.plugin_check import check_scenario
+
     if isinstance(what, Loaded):
         what = what.rig
-    return _simulate(what.scenario if isinstance(what, Rig) else what)
+    scenario = what.scenario if isinstance(what, Rig) else what
+    check_scenario(scenario)  # a plugin that does not compile or run: one PluginError
+    return _simulate(scenario)
 
 
 def run_rig(
@@ -119,8 +123,10 @@ def run_rig(
     adds the bridge and the recorder (demo.rrd), ``bus`` a real bus (``socketcan:vcan0``)
     instead of a simulated one. The result's ``exit_code`` is 0 when every node ran to the
     end; ``run`` is the folder, ``summary`` what summary.json holds, ``dead`` who died.
-    ValueError for a rig that cannot run so (e.g. a gateway hop without zenoh)."""
+    ValueError for a rig that cannot run so (e.g. a gateway hop without zenoh), PluginError (a
+    ValueError) for a plugin that does not compile or run, before anything starts."""
     from canflock.nodes.demo import run_demo
+    from canflock.rig.plugin_check import check_plugins
 
     data = copy.deepcopy(dict(loaded.data))
     rig = loaded.rig
@@ -129,6 +135,7 @@ def run_rig(
             raise ValueError(f"seconds: must be > 0 (got {seconds})")
         data.setdefault("scenario", {})["duration_s"] = float(seconds)
         rig = scenario_file.rig_from_dict(data, loaded.label)
+    check_plugins(rig)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     return run_demo(

@@ -179,21 +179,14 @@ def load_rig(args: argparse.Namespace) -> Rig:
 
 
 def check_plugins(rig: Rig) -> None:
-    """UsageError (exit 2) when a controller plugin of the rig does not compile or raises,
-    before anything starts; the built-in laws are not compiled here."""
-    import numpy as np
-
-    from canflock.control.law import check_plugin
+    """UsageError (exit 2) when a plugin of the rig (controller, plant, reference) does not
+    compile, raises or gives values that are not finite, before anything starts
+    (``canflock.rig.plugin_check``); the built-ins are not run here."""
     from canflock.control.plugins import PluginError
+    from canflock.rig.plugin_check import check_plugins as check
 
-    runs = [rig.scenario]
-    if rig.leader.kind == "motor":
-        from canflock.nodes.leader import leader_scenario
-
-        runs.append(leader_scenario(rig))
     try:
-        for s in runs:
-            check_plugin(s.controller, s.adjacency, np.array([0.0, *s.initial.theta_rad]), s.dt)
+        check(rig)
     except PluginError as exc:
         raise UsageError(str(exc)) from None
 

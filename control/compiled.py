@@ -1,11 +1,13 @@
-"""The compiled kernels for a set of controllers: ``kernels_for(plugins)``.
+"""The compiled kernels for a set of controllers and plants: ``kernels_for(plugins, plants)``.
 
-``canflock.control.kernel`` holds the lockstep kernel, the network kernel and the plant
-numerics, with a placeholder where the control law goes. For a set of controller plugins this
-module writes a copy of kernel.py whose ``law_one`` dispatches on a code to each plugin's step
-function (imported by name, compiled inline), imports it and returns it with the code of each
-plugin. The built-in laws come first, always in the same order, so every run of the built-in
-laws shares one kernel; a plugin's kernel holds the built-ins and that plugin.
+``canflock.control.kernel`` holds the lockstep kernel and the network kernel, with a
+placeholder where the control law goes and one where the plant's RK4 step goes. For a set of
+controller plugins and plant models this module writes a copy of kernel.py whose ``law_one``
+dispatches on a code to each plugin's step function and whose ``plant_advance`` dispatches on a
+code to an RK4 step of each plant's derivative function (imported by name, compiled inline,
+unrolled over the plant's state), imports it and returns it with the code of each. The
+built-in laws and plants come first, always in the same order, so every run of them shares one
+kernel; a plugin's kernel holds the built-ins and that plugin.
 
 The copy lives in the kernel directory (``CANFLOCK_KERNEL_DIR``, else ``~/.cache/canflock/
 kernels``) under a name made of the hash of everything it is compiled from: kernel.py, the
@@ -30,15 +32,27 @@ from pathlib import Path
 from types import ModuleType
 
 from canflock.control import kernel as template
-from canflock.control.plugins import ControllerPlugin, PluginError, load_step
+from canflock.control.plugins import (
+    DERIV_PARAMETERS,
+    ControllerPlugin,
+    PluginError,
+    load_function,
+    load_step,
+)
 
 BEGIN, END = "# canflock:laws-begin", "# canflock:laws-end"
+PLANTS_BEGIN, PLANTS_END = "# canflock:plants-begin", "# canflock:plants-end"
 #: the built-in step functions, in their kernel codes' order
 BUILTIN_STEPS = (
     "canflock.control.laws:open_loop",
     "canflock.control.laws:apf",
     "canflock.control.laws:apf_smc",
     "canflock.control.laws:pid",
+)
+#: the built-in plant models (state dimension, derivative), in their kernel codes' order
+BUILTIN_DERIVS: tuple[tuple[int, str], ...] = (
+    (2, "canflock.control.dynamics:dc_reduced"),
+    (3, "canflock.control.dynamics:dc_electrical"),
 )
 #: modules the kernel and the built-in laws compile in (constants), hashed into the name
 DEPENDS = ("canflock.control.codes",)
@@ -47,15 +61,21 @@ STAMP = 1_000_000_000  # the generated files' mtime (s): the same on every host
 
 @dataclass(frozen=True)
 class Kernels:
-    """A generated kernel module and the step functions it dispatches to, by code."""
+    """A generated kernel module, the step functions and the plant models it dispatches to, by
+    code."""
 
     module: ModuleType
     steps: tuple[str, ...]
     path: Path
+    derivs: tuple[tuple[int, str], ...] = BUILTIN_DERIVS
 
     def code(self, plugin: ControllerPlugin) -> int:
         """The code that runs ``plugin``'s step in this module's ``law_one``."""
         return self.steps.index(plugin.step_ref)
+
+    def plant_code(self, model: tuple[int, str]) -> int:
+        """The code that integrates the plant model (dim, derivative) in ``plant_advance``."""
+        return self.derivs.index(model)
 
 
 def kernel_dir() -> Path:
@@ -73,48 +93,138 @@ def steps_for(plugins: Iterable[ControllerPlugin]) -> tuple[str, ...]:
     return BUILTIN_STEPS + tuple(extra)
 
 
-def kernels_for(plugins: Iterable[ControllerPlugin]) -> Kernels:
-    """The kernels that run every plugin in ``plugins`` (and the built-ins). PluginError if a
-    step cannot be imported or has the wrong signature."""
-    steps = steps_for(plugins)
+def derivs_for(models: Iterable[tuple[int, str]]) -> tuple[tuple[int, str], ...]:
+    """The built-in plant models, then the others in sorted order."""
+    extra = sorted(set(models) - set(BUILTIN_DERIVS))
+    return BUILTIN_DERIVS + tuple(extra)
+
+
+def kernels_for(
+    plugins: Iterable[ControllerPlugin], plants: Iterable[tuple[int, str]] = ()
+) -> Kernels:
+    """The kernels that run every plugin in ``plugins`` and every plant model (dim, derivative)
+    in ``plants`` (and the built-ins). PluginError if a function cannot be imported or has the
+    wrong signature."""
+    key = (steps_for(plugins), derivs_for(plants))
     with _LOCK:
-        if steps not in _LOADED:
-            _LOADED[steps] = _load(steps)
-        return _LOADED[steps]
+        if key not in _LOADED:
+            _LOADED[key] = _load(*key)
+        return _LOADED[key]
 
 
 _LOCK = threading.Lock()
-_LOADED: dict[tuple[str, ...], Kernels] = {}
+_LOADED: dict[tuple[tuple[str, ...], tuple[tuple[int, str], ...]], Kernels] = {}
 
 
-def source(steps: tuple[str, ...]) -> str:
-    """kernel.py with its law placeholder replaced by the dispatch over ``steps``."""
+def source(steps: tuple[str, ...], derivs: tuple[tuple[int, str], ...] = BUILTIN_DERIVS) -> str:
+    """kernel.py with its law placeholder replaced by the dispatch over ``steps`` and its plant
+    placeholder by the RK4 steps of ``derivs``."""
     text = inspect.getsource(template)
-    head, sep, rest = text.partition(BEGIN)
-    _, sep2, tail = rest.partition(END)
+    text = _replace(text, PLANTS_BEGIN, PLANTS_END, _plants(steps, derivs))
+    return _replace(text, BEGIN, END, _laws(steps))
+
+
+def _replace(text: str, begin: str, end: str, body: str) -> str:
+    head, sep, rest = text.partition(begin)
+    _, sep2, tail = rest.partition(end)
     if not sep or not sep2:
-        raise RuntimeError(f"{template.__file__}: the {BEGIN} / {END} markers are missing")
-    imports = "\n".join(
-        f"from {ref.partition(':')[0]} import {ref.partition(':')[2]} as _raw_{code}"
-        for code, ref in enumerate(steps)
-    )
-    wraps = "\n".join(
-        f"_step_{code} = njit(inline='always')(_raw_{code}.py_func "
-        f"if isinstance(_raw_{code}, _Dispatcher) else _raw_{code})"
-        for code in range(len(steps))
-    )
+        raise RuntimeError(f"{template.__file__}: the {begin} / {end} markers are missing")
+    return head + begin + "\n" + body + end + tail
+
+
+def _wrapped(prefix: str, refs: Iterable[str]) -> str:
+    """Imports of the functions ``refs`` as _raw<prefix>_<code>, each wrapped as an inlined
+    njit function _<prefix>_<code>."""
+    lines = []
+    for code, ref in enumerate(refs):
+        module, _, attr = ref.partition(":")
+        raw = f"_raw{prefix}_{code}"
+        lines.append(f"from {module} import {attr} as {raw}")
+        lines.append(
+            f"_{prefix}_{code} = njit(inline='always')({raw}.py_func "
+            f"if isinstance({raw}, _Dispatcher) else {raw})"
+        )
+    return "\n".join(lines)
+
+
+def _laws(steps: tuple[str, ...]) -> str:
     call = "(p, i, theta, omega, w, mem, dt)"
     branches = [
         f"    if code == {c}:\n        return float(_step_{c}{call})" for c in range(len(steps) - 1)
     ]
     branches.append(f"    return float(_step_{len(steps) - 1}{call})")
     body = LAW_ONE.format(branches="\n".join(branches))
-    generated = (
-        f"{BEGIN}\n# generated by canflock.control.compiled for: {', '.join(steps)}\n"
-        f"from numba.core.registry import CPUDispatcher as _Dispatcher\n{imports}\n\n{wraps}\n\n"
-        f"{body}\n"
+    return (
+        f"# generated by canflock.control.compiled for: {', '.join(steps)}\n"
+        f"from numba.core.registry import CPUDispatcher as _Dispatcher\n"
+        f"{_wrapped('step', steps)}\n\n{body}\n"
     )
-    return head + generated + END + tail
+
+
+def _plants(steps: tuple[str, ...], derivs: tuple[tuple[int, str], ...]) -> str:
+    parts = [
+        f"# generated by canflock.control.compiled for: {', '.join(r for _, r in derivs)}",
+        "from numba.core.registry import CPUDispatcher as _Dispatcher",
+        _wrapped("deriv", (ref for _, ref in derivs)),
+    ]
+    for code, (dim, _) in enumerate(derivs):
+        parts.append(_rk4(code, dim))
+    args = "x, u, h, substeps, tab, s_base, pc"
+    branches = [
+        f"    {'if' if c == 0 else 'elif'} code == {c}:\n        _advance_{c}({args})"
+        for c in range(len(derivs) - 1)
+    ]
+    last = f"_advance_{len(derivs) - 1}({args})"
+    branches.append(f"    else:\n        {last}" if branches else f"    {last}")
+    parts.append(PLANT_ADVANCE.format(branches="\n".join(branches)))
+    return "\n\n".join(parts) + "\n"
+
+
+def _rk4(code: int, dim: int) -> str:
+    """One control period of RK4 steps of derivative ``code``, unrolled over ``dim`` states."""
+    xs = [f"x{j}" for j in range(dim)]
+    d = f"_deriv_{code}"
+
+    def stage(k: str, scale: str) -> str:
+        return "(" + ", ".join(f"x{j} + {scale}h * {k}[{j}]" for j in range(dim)) + ",)"
+
+    lines = [
+        '@njit(cache=True, inline="always", error_model="numpy")',
+        f"def _advance_{code}(x, u, h, substeps, tab, s_base, pc):",
+        *(f"    x{j} = x[{j}]" for j in range(dim)),
+        "    for m in range(substeps):",
+        "        s0 = s_base + 2 * m",
+        "        c0 = tab[s0]",
+        "        cm = tab[s0 + 1]",
+        "        c1 = tab[s0 + 2]",
+        f"        k1 = {d}(pc, ({', '.join(xs)},), u, c0)",
+        f"        k2 = {d}(pc, {stage('k1', '0.5 * ')}, u, cm)",
+        f"        k3 = {d}(pc, {stage('k2', '0.5 * ')}, u, cm)",
+        f"        k4 = {d}(pc, {stage('k3', '')}, u, c1)",
+        *(
+            f"        x{j} = x{j} + h / 6.0 * (k1[{j}] + 2.0 * k2[{j}] + 2.0 * k3[{j}] + k4[{j}])"
+            for j in range(dim)
+        ),
+        *(f"    x[{j}] = x{j}" for j in range(dim)),
+    ]
+    return "\n".join(lines)
+
+
+PLANT_ADVANCE = '''
+@njit(cache=True, inline="always", error_model="numpy")
+def plant_advance(
+    code: int,
+    x: np.ndarray,
+    u: float,
+    h: float,
+    substeps: int,
+    tab: np.ndarray,
+    s_base: int,
+    pc: np.ndarray,
+) -> None:
+    """One control period of the plant of ``code``: RK4 substeps with u held, x in place."""
+{branches}
+'''
 
 
 LAW_ONE = '''
@@ -137,25 +247,27 @@ def law_one(
 '''
 
 
-def _inputs_digest(steps: tuple[str, ...], text: str) -> str:
+def _inputs_digest(refs: Iterable[str], text: str) -> str:
     import numba
 
     h = hashlib.sha256(text.encode())
     h.update(numba.__version__.encode())
-    for module in sorted({ref.partition(":")[0] for ref in steps} | set(DEPENDS)):
+    for module in sorted({ref.partition(":")[0] for ref in refs} | set(DEPENDS)):
         spec = importlib.util.find_spec(module)
         if spec is None or spec.origin is None:
-            raise PluginError(f"step module {module!r} cannot be found")
+            raise PluginError(f"module {module!r} cannot be found")
         if Path(spec.origin).is_file():
             h.update(Path(spec.origin).read_bytes())
     return h.hexdigest()[:20]
 
 
-def _load(steps: tuple[str, ...]) -> Kernels:
+def _load(steps: tuple[str, ...], derivs: tuple[tuple[int, str], ...]) -> Kernels:
     for ref in steps:  # a clear error before numba sees anything
         load_step(ref, ref)
-    text = source(steps)
-    digest = _inputs_digest(steps, text)
+    for _, ref in derivs:
+        load_function(ref, "deriv", ref, DERIV_PARAMETERS, "dx")
+    text = source(steps, derivs)
+    digest = _inputs_digest([*steps, *(r for _, r in derivs)], text)
     path = _write(f"canflock_kernel_{digest}.py", text)
     name = path.stem
     spec = importlib.util.spec_from_file_location(name, path)
@@ -163,7 +275,7 @@ def _load(steps: tuple[str, ...]) -> Kernels:
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
-    return Kernels(module, steps, path)
+    return Kernels(module, steps, path, derivs)
 
 
 def _write(name: str, text: str) -> Path:

@@ -38,10 +38,13 @@ class Compiled:
     n_mem: int
 
 
-def compile_group(controllers: Sequence[object]) -> Compiled:
-    """Kernels, codes and packed parameters for these controllers (one per scenario)."""
+def compile_group(
+    controllers: Sequence[object], plants: Sequence[tuple[int, str]] = ()
+) -> Compiled:
+    """Kernels, codes and packed parameters for these controllers (one per scenario), in a
+    kernel module that also integrates the plant models ``plants`` (dim, derivative)."""
     plugins = [plugin_of(c) for c in controllers]
-    kernels = kernels_for(plugins)
+    kernels = kernels_for(plugins, plants)
     packs = [pl.pack(c) for pl, c in zip(plugins, controllers, strict=True)]
     params = np.zeros((len(packs), max([1, *(len(p) for p in packs)])))
     for k, p in enumerate(packs):

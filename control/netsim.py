@@ -29,11 +29,13 @@ from canflock.control.kernel import (
     WIRE_STEP,
 )
 from canflock.control.law import compile_group, listen_graph
+from canflock.control.plant_data import plant_data
+from canflock.control.reference import evaluate_reference
 from canflock.control.scenario import Scenario
 from canflock.control.simulate import (
     DIVERGENCE_LIMIT,
     Trajectory,
-    _initial_state,
+    _channel,
     control_grid,
     plant_tables,
 )
@@ -121,7 +123,7 @@ def ideal_views(s: Scenario, ref_delay: int = 0) -> NetworkViews:
     neighbour's state of this tick, on exact wire grids: the lockstep simulator's assumptions
     (for delay 0, ``simulate_network`` then gives ``simulate``'s run)."""
     n, K = s.n, s.steps
-    ref = s.reference.evaluate(control_grid(s))
+    ref = evaluate_reference(s.reference, control_grid(s))
     k = np.clip(np.arange(K + 1) - ref_delay, 0, K)
     exact = WireGrid()
     return NetworkViews(
@@ -178,7 +180,7 @@ def _trajectory(
     views: NetworkViews,
     stop: int,
     samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    tables: tuple[np.ndarray, np.ndarray],
+    tab: np.ndarray,
 ) -> Trajectory:
     """The run on the lockstep simulator's grid: each follower's (theta, omega, current, u)
     samples, taken at its own phase, interpolated (u held) onto the control grid, the
@@ -186,7 +188,7 @@ def _trajectory(
     theta, omega, current, u = samples
     n, K1 = u.shape
     t = control_grid(s)
-    ref = s.reference.evaluate(t)
+    ref = evaluate_reference(s.reference, t)
     grid_theta = np.empty((n + 1, K1))
     grid_omega = np.empty((n + 1, K1))
     grid_cur = np.empty((n, K1))
@@ -204,7 +206,6 @@ def _trajectory(
         grid_cur[:, stop:] = np.nan
         grid_u[:, stop:] = np.nan
     ctrl_cols = slice(0, None, 2 * s.rates.substeps)
-    a_tab, b_tab = tables
     return Trajectory(
         scenario=s,
         t=t,
@@ -213,8 +214,8 @@ def _trajectory(
         accel_ref=ref[2],
         u=grid_u,
         current=grid_cur,
-        a=a_tab[:, ctrl_cols],
-        b=b_tab[:, ctrl_cols],
+        a=_channel(s, tab[:, ctrl_cols], "a"),
+        b=_channel(s, tab[:, ctrl_cols], "b"),
         diverged_at_s=None if stop < 0 else float(t[stop]),
     )
 
@@ -227,9 +228,9 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
     s = scenario
     n, K = s.n, s.steps
     views.check(n, K)
-    a_tab, b_tab, w_tab = plant_tables(s)
-    x0 = _initial_state(s, a_tab[:, 0], b_tab[:, 0])
-    law = compile_group([s.controller])
+    tab = plant_tables(s)
+    pd = plant_data(s)
+    law = compile_group([s.controller], [pd.model])
     theta = np.empty((n, K + 1))
     omega = np.empty((n, K + 1))
     current = np.empty((n, K + 1))
@@ -238,12 +239,10 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
         int(law.codes[0]),
         law.params[0],
         listen_graph(s.controller, s.adjacency),
-        s.plant.code,
-        np.ascontiguousarray(s.plant.electrical_constants(s.motors), dtype=np.float64),
-        x0,
-        a_tab,
-        b_tab,
-        w_tab,
+        law.kernels.plant_code(pd.model),
+        pd.constants,
+        pd.x0,
+        tab,
         s.dt,
         s.rates.substeps,
         DIVERGENCE_LIMIT,
@@ -255,7 +254,7 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
         views.angle.packed(),
         views.speed.packed(),
         float(stop_gain),
-        s.nominal_b(),
+        pd.gain,
         theta,
         omega,
         current,
@@ -263,7 +262,7 @@ def simulate_network(scenario: Scenario, views: NetworkViews, stop_gain: float) 
     )
     t = control_grid(s)
     diverged = None if stop < 0 else float(t[stop])
-    traj = _trajectory(s, views, stop, (theta, omega, current, u), (a_tab, b_tab))
+    traj = _trajectory(s, views, stop, (theta, omega, current, u), tab)
     return NetworkRun(
         scenario=s,
         phase_s=views.phase_s,

@@ -25,21 +25,25 @@ Conventions (used everywhere in canflock):
 
   so a time-varying a(t) acts as a varying back-EMF constant and b(t) as a varying drive gain.
 
-The right-hand sides and RK4 steps are compiled with numba in ``canflock.control.kernel``
-(``reduced_rhs``, ``electrical_rhs``, ``rk4_reduced``, ``rk4_electrical``): the only plant
-equations in the project, called by the lockstep kernel and the motor processes alike.
+The DC motor is the built-in plant plugin ``dc_motor`` (``canflock.control.plugins``): its
+derivatives are ``canflock.control.dynamics.dc_reduced`` and ``dc_electrical``, which the
+kernels of ``canflock.control.compiled`` integrate (RK4) in the lockstep simulator, the virtual
+network engine and the motor processes alike; ``PlantModel`` is its parameter class and holds
+its hooks (constants, tables: the parameter variation and loads, initial state, input gain).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 
-from canflock.control.codes import PLANT_ELECTRICAL, PLANT_REDUCED
 from canflock.control.errors import ParamError, require_finite, require_positive
+
+if TYPE_CHECKING:
+    from canflock.control.scenario import Scenario
 
 BForm = Literal["paper", "km"]
 PlantKind = Literal["reduced", "electrical"]
@@ -125,10 +129,53 @@ class PlantModel:
             raise ParamError("b_form", f"unknown form {self.b_form!r} (paper or km)")
         require_positive("inductance_h", self.inductance_h)
 
-    @property
-    def code(self) -> int:
-        """Integer code of the plant for the compiled kernel."""
-        return PLANT_REDUCED if self.model == "reduced" else PLANT_ELECTRICAL
+    # the plant plugin's hooks (canflock.control.plugins.PlantPlugin) -------------------------
+    def constants(self, scenario: Scenario) -> np.ndarray:
+        """(n, 2): kappa = km / J and lam = R / L of each follower (p of the derivative)."""
+        return self.electrical_constants(scenario.motors)
+
+    def tables(self, scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """a(t), b(t) (the scenario's variation around the nominal values of eq. 11, in its b
+        form) and w(t) = -T_L / J (its loads), each (n, len(t))."""
+        from canflock.control.load import disturbance
+
+        a, b = scenario.variation.evaluate(t, scenario.nominal_a(), scenario.nominal_b())
+        return a, b, disturbance(scenario.load, t, scenario.motors)
+
+    def initial(self, scenario: Scenario) -> np.ndarray:
+        """(n, 2) angle and speed, or (n, 3) with the current for the electrical model: the
+        scenario's ``initial.current_a``, else the current of electrical equilibrium at u = 0
+        (di/dt = 0)."""
+        n = scenario.n
+        x0 = scenario.initial.state(n)
+        if self.model == "reduced":
+            return x0[:, :2]
+        if not scenario.initial.current_a:
+            a, b, _ = self.tables(scenario, np.zeros(1))
+            kappa = self.electrical_constants(scenario.motors)[:, 0]
+            for i in range(n):
+                x0[i, 2] = steady_current(x0[i, 1], 0.0, a[i, 0], b[i, 0], kappa[i])
+        return x0
+
+    def input_gain(self, scenario: Scenario) -> np.ndarray:
+        """The nominal b of each follower, in the scenario's b form."""
+        return scenario.nominal_b()
+
+    def check(self, scenario: Scenario) -> None:
+        """The b form agrees with the variation reading; RK4 is stable on the electrical pole."""
+        req = scenario.variation.required_b_form
+        if req is not None and self.b_form not in (None, req):
+            raise ParamError(
+                "plant.b_form",
+                f"the variation reading {scenario.variation.reading!r} uses the {req!r} form of "
+                f"b; set plant.b_form = {req!r} or leave it out",
+            )
+        if not self.rk4_stable(scenario.motors, scenario.dt / scenario.rates.substeps):
+            raise ParamError(
+                "rates.substeps",
+                "RK4 is unstable on the electrical pole R/L at this step; raise substeps or "
+                "plant.inductance_h",
+            )
 
     def electrical_constants(self, motors: tuple[MotorParams, ...]) -> np.ndarray:
         """(n, 2) array of kappa = km/J and lam = R/L per motor."""
@@ -146,3 +193,10 @@ class PlantModel:
 def steady_current(x2: float, u: float, a: float, b: float, kappa: float) -> float:
     """Armature current at which di/dt = 0 for speed x2 and input u (a natural initial i)."""
     return (b * u - a * x2) / kappa if math.isfinite(kappa) and kappa > 0 else 0.0
+
+
+def dc_model(params: PlantModel) -> tuple[int, str]:
+    """The DC motor plugin's (dim, derivative) for ``params``: eq. 11 or eq. 10."""
+    if params.model == "reduced":
+        return 2, "canflock.control.dynamics:dc_reduced"
+    return 3, "canflock.control.dynamics:dc_electrical"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -92,7 +92,7 @@ class Scenario:
     duration_s: float = 10.0
     seed: int = 0
     motors: tuple[MotorParams, ...] = TABLE1[1:]
-    plant: PlantModel = field(default_factory=PlantModel)
+    plant: PlantModel | Any = field(default_factory=PlantModel)
     variation: Variation = field(default_factory=Variation)
     load: tuple[Load, ...] = ()
     reference: Reference = field(default_factory=Sine)
@@ -116,13 +116,10 @@ class Scenario:
         except plugins.PluginError as exc:
             raise ParamError("controller", str(exc)) from None
         self._check_initial(n)
-        req = self.variation.required_b_form
-        if req is not None and self.plant.b_form not in (None, req):
-            raise ParamError(
-                "plant.b_form",
-                f"the variation reading {self.variation.reading!r} uses the {req!r} form of b; "
-                f"set plant.b_form = {req!r} or leave it out",
-            )
+        try:
+            plant = plugins.plant_of(self.plant)
+        except plugins.PluginError as exc:
+            raise ParamError("plant", str(exc)) from None
         try:
             A = self.topology.matrix(n)
         except ParamError as exc:
@@ -137,12 +134,7 @@ class Scenario:
             )
         if self.steps < 1:
             raise ParamError("duration_s", "is shorter than one control period")
-        if not self.plant.rk4_stable(self.motors, self.dt / self.rates.substeps):
-            raise ParamError(
-                "rates.substeps",
-                "RK4 is unstable on the electrical pole R/L at this step; raise substeps or "
-                "plant.inductance_h",
-            )
+        plant.check(self.plant, self)
 
     def _check_initial(self, n: int) -> None:
         init = self.initial
@@ -205,7 +197,8 @@ class Scenario:
     @property
     def b_form(self) -> BForm:
         """The b form in use: the plant's, else the reading's, else "paper"."""
-        return self.plant.b_form or self.variation.required_b_form or "paper"
+        own = self.plant.b_form if isinstance(self.plant, PlantModel) else None
+        return own or self.variation.required_b_form or "paper"
 
     @property
     def adjacency(self) -> np.ndarray:

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from canflock.control.law import compile_group, listen_graph
-from canflock.control.load import disturbance
 from canflock.control.metrics import Summary, summarize
-from canflock.control.plants import steady_current
+from canflock.control.plant_data import channel, plant_data, tables
+from canflock.control.plants import PlantModel
+from canflock.control.reference import evaluate_reference
 from canflock.control.robustness import Robustness, check
 from canflock.control.scenario import Scenario
 
@@ -30,9 +31,10 @@ class Trajectory:
     """One simulated run, sampled at the control instants t_k = k dt.
 
     theta, omega: (n+1, T), row 0 the leader reference (x_d, x_d'); accel_ref: x_d'' (T,);
-    u: (n, T) control held over [t_k, t_k+1); current: (n, T) armature current (zeros for the
-    reduced plant); a, b: (n, T) the plant parameters in effect; diverged_at_s: None, or the
-    time the state left the limit (NaN from there on).
+    u: (n, T) control held over [t_k, t_k+1); current: (n, T) armature current (the plant's
+    third state; zeros for the reduced plant); a, b: (n, T) the DC motor's parameters in effect
+    (its channels a and b; NaN for a plant without them); diverged_at_s: None, or the time the
+    state left the limit (NaN from there on).
     """
 
     scenario: Scenario
@@ -62,21 +64,10 @@ def stage_grid(s: Scenario) -> np.ndarray:
     return np.arange(2 * s.steps * s.rates.substeps + 1) * (h / 2.0)
 
 
-def plant_tables(s: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """a(t), b(t) and w(t) = -T_L/J on the stage grid, each (n, S)."""
-    t = stage_grid(s)
-    a, b = s.variation.evaluate(t, s.nominal_a(), s.nominal_b())
-    return a, b, disturbance(s.load, t, s.motors)
-
-
-def _initial_state(s: Scenario, a0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-    x0 = s.initial.state(s.n)
-    if s.plant.model == "electrical" and not s.initial.current_a:
-        # start in electrical equilibrium at u = 0: di/dt = 0
-        kappa = s.plant.electrical_constants(s.motors)[:, 0]
-        for i in range(s.n):
-            x0[i, 2] = steady_current(x0[i, 1], 0.0, a0[i], b0[i], kappa[i])
-    return x0
+def plant_tables(s: Scenario) -> np.ndarray:
+    """The plant's channels on the stage grid, (n, S, C) (the DC motor's: a(t), b(t) and
+    w(t) = -T_L/J)."""
+    return tables(s, stage_grid(s))
 
 
 class _Tables:
@@ -84,23 +75,41 @@ class _Tables:
 
     def __init__(self) -> None:
         self.plant: dict[object, int] = {}
-        self.plant_rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.plant_rows: list[np.ndarray] = []
         self.ref: dict[object, int] = {}
         self.ref_rows: list[np.ndarray] = []
 
     def plant_index(self, s: Scenario) -> int:
-        key = (s.motors, s.b_form, s.variation, s.load, s.steps, s.dt, s.rates.substeps)
+        key: object = (
+            (s.plant, s.motors, s.b_form, s.variation, s.load, s.steps, s.dt, s.rates.substeps)
+            if isinstance(s.plant, PlantModel)
+            else id(s)  # a plugin's tables() may read anything of the scenario
+        )
         if key not in self.plant:
             self.plant[key] = len(self.plant_rows)
             self.plant_rows.append(plant_tables(s))
         return self.plant[key]
 
     def ref_index(self, s: Scenario) -> int:
-        key = (s.reference, s.steps, s.dt)
+        key: object = (s.reference, s.steps, s.dt)
+        try:
+            hash(key)
+        except TypeError:  # a plugin reference's parameters that do not hash
+            key = (id(s.reference), s.steps, s.dt)
         if key not in self.ref:
             self.ref[key] = len(self.ref_rows)
-            self.ref_rows.append(s.reference.evaluate(control_grid(s)))
+            self.ref_rows.append(evaluate_reference(s.reference, control_grid(s)))
         return self.ref[key]
+
+
+def _padded(rows: list[np.ndarray], axis_sizes: tuple[int, ...]) -> np.ndarray:
+    """Arrays of equal rank stacked, each zero-padded to ``axis_sizes`` (one per axis)."""
+    if len(rows) == 1 and rows[0].shape == axis_sizes:
+        return np.ascontiguousarray(rows[0][None])
+    out = np.zeros((len(rows), *axis_sizes))
+    for k, r in enumerate(rows):
+        out[k][tuple(slice(0, d) for d in r.shape)] = r
+    return out
 
 
 def _stack(rows: list[np.ndarray]) -> np.ndarray:
@@ -124,24 +133,24 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
     tables = _Tables()
     tab_idx = np.array([tables.plant_index(s) for s in group], dtype=np.int64)
     ref_idx = np.array([tables.ref_index(s) for s in group], dtype=np.int64)
-    a_tab = _stack([r[0] for r in tables.plant_rows])
-    b_tab = _stack([r[1] for r in tables.plant_rows])
-    w_tab = _stack([r[2] for r in tables.plant_rows])
+    S = tables.plant_rows[0].shape[1]
+    tabs = _padded(tables.plant_rows, (n, S, max(r.shape[2] for r in tables.plant_rows)))
     ref_tab = _stack(tables.ref_rows)
 
-    law = compile_group([s.controller for s in group])
+    plants = [plant_data(s) for s in group]
+    law = compile_group([s.controller for s in group], [pd.model for pd in plants])
     adj = np.empty((B, n + 1, n + 1))
-    plant = np.array([s.plant.code for s in group], dtype=np.int64)
-    elec = np.empty((B, n, 2))
-    x0 = np.empty((B, n, 3))
+    plant = np.array([law.kernels.plant_code(pd.model) for pd in plants], dtype=np.int64)
+    pconst = _padded(
+        [pd.constants for pd in plants], (n, max(pd.constants.shape[1] for pd in plants))
+    )
+    x0 = _padded([pd.x0 for pd in plants], (n, max(pd.x0.shape[1] for pd in plants)))
     graphs: dict[object, np.ndarray] = {}
     for bi, s in enumerate(group):
         gkey = _graph_key(s)
         if gkey not in graphs:
             graphs[gkey] = listen_graph(s.controller, s.adjacency)
         adj[bi] = graphs[gkey]
-        elec[bi] = s.plant.electrical_constants(s.motors)
-        x0[bi] = _initial_state(s, a_tab[tab_idx[bi], :, 0], b_tab[tab_idx[bi], :, 0])
 
     theta = np.empty((B, n + 1, K + 1))
     omega = np.empty((B, n + 1, K + 1))
@@ -153,12 +162,10 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
         law.params,
         adj,
         plant,
-        elec,
+        pconst,
         x0,
         tab_idx,
-        a_tab,
-        b_tab,
-        w_tab,
+        tabs,
         ref_idx,
         ref_tab,
         s0.dt,
@@ -183,12 +190,18 @@ def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
             accel_ref=ref_tab[ref_idx[bi], 2],
             u=u[bi],
             current=current[bi],
-            a=a_tab[tab_idx[bi], :, ctrl_cols],
-            b=b_tab[tab_idx[bi], :, ctrl_cols],
+            a=_channel(s, tabs[tab_idx[bi], :, ctrl_cols], "a"),
+            b=_channel(s, tabs[tab_idx[bi], :, ctrl_cols], "b"),
             diverged_at_s=None if diverged[bi] < 0 else float(t[diverged[bi]]),
         )
         for bi, s in enumerate(group)
     ]
+
+
+def _channel(s: Scenario, tab: np.ndarray, name: str) -> np.ndarray:
+    """(n, T) the plant's channel ``name`` (the DC motor's a or b), NaN for a plant without."""
+    got = channel(s, tab, name)
+    return np.full(tab.shape[:2], np.nan) if got is None else got
 
 
 def simulate(scenario: Scenario) -> Trajectory:

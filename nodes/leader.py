@@ -16,34 +16,17 @@ from typing import Any
 import can
 import numpy as np
 
-from canflock.control.plants import PlantModel
-from canflock.control.scenario import Initial, Rates, Scenario
-from canflock.control.topology import Topology
-from canflock.control.variation import Variation
 from canflock.nodes.node import NodeBase, SampleLog
 from canflock.nodes.scheduler import LoopStats, loop_line
 from canflock.nodes.shell import run_node, ticks
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import Command, NmtState
-from canflock.rig.rig import Rig
+from canflock.rig.rig import Rig, leader_scenario
 from canflock.rig.scenario_file import load_rig
 from canflock.sim_bus.capabilities import bus_time
 
 LOG_COLUMNS = ("t", "counter", "sent_at", "theta", "omega", "target")
-
-
-def leader_scenario(rig: Rig) -> Scenario:
-    """The one-motor scenario of a motor leader: M0 with fixed parameters tracking f(t)."""
-    s = rig.scenario
-    return Scenario(
-        name="leader", duration_s=s.duration_s, motors=(rig.leader.motor,),
-        plant=PlantModel(s.plant.model, s.b_form, s.plant.inductance_h),
-        variation=Variation(), reference=s.reference, topology=Topology(),
-        controller=rig.leader.controller,
-        rates=Rates(control_hz=rig.reference_hz, substeps=s.rates.substeps),
-        initial=Initial((rig.leader.theta0_rad,)),
-    )  # fmt: skip
 
 
 class LeaderNode(NodeBase):

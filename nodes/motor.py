@@ -87,7 +87,7 @@ class MotorNode(NodeBase):
         self.status = MotorStatus.WAITING
         self.period = 0
         self.u = 0.0
-        self.b_nom = float(s.nominal_b()[index - 1])
+        self.b_nom = self.plant.gain  # the plant's input gain: the DC motor's nominal b
         self.state_id = ids.state_fd_id(index) if net.layout == "fd" else ids.state_id(index)
         self.aux_id = ids.aux_id(index)
         self.samples = SampleLog(SAMPLE_COLUMNS)

@@ -11,8 +11,10 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from canflock.control.controllers import Controller, MasterSlavePID
-from canflock.control.plants import TABLE1, MotorParams
-from canflock.control.scenario import Scenario
+from canflock.control.plants import TABLE1, MotorParams, PlantModel
+from canflock.control.scenario import Initial, Rates, Scenario
+from canflock.control.topology import Topology
+from canflock.control.variation import Variation
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.sim_bus.analysis import FrameSpec
@@ -158,3 +160,21 @@ class Rig:
             frames.append(spec(ids.heartbeat_id(n), hb))
         frames.append(spec(ids.heartbeat_id(ids.LEADER_NODE), hb))
         return sorted(frames, key=lambda f: f.arbitration_id)
+
+
+def leader_scenario(rig: Rig) -> Scenario:
+    """The one-motor scenario of a motor leader: M0 with fixed parameters tracking f(t), on the
+    rig's plant (the DC motor in the rig's b form)."""
+    s = rig.scenario
+    return Scenario(
+        name="leader", duration_s=s.duration_s, motors=(rig.leader.motor,),
+        plant=(
+            PlantModel(s.plant.model, s.b_form, s.plant.inductance_h)
+            if isinstance(s.plant, PlantModel)
+            else s.plant
+        ),
+        variation=Variation(), reference=s.reference, topology=Topology(),
+        controller=rig.leader.controller,
+        rates=Rates(control_hz=rig.reference_hz, substeps=s.rates.substeps),
+        initial=Initial((rig.leader.theta0_rad,)),
+    )  # fmt: skip

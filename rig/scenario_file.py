@@ -47,12 +47,10 @@ from typing import Any
 import pydantic
 
 from canflock.control import plugins
-from canflock.control.controllers import CONTROLLERS
 from canflock.control.errors import ParamError
 from canflock.control.load import LOADS
 from canflock.control.metrics import MetricsConfig
-from canflock.control.plants import MotorParams, PlantModel
-from canflock.control.reference import REFERENCES
+from canflock.control.plants import MotorParams
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
 from canflock.control.variation import COMPONENTS, Variation
@@ -206,24 +204,28 @@ def _kind(
     return _validate(registry[kind], table, label, key)
 
 
-def _controller(table: Any, label: str, key: str) -> Any:
-    """The parameters of the controller plugin ``table.kind`` names (a built-in, an entry point
-    or module:attribute), validated like every table."""
+def _plugin_table(
+    table: Any, registry: plugins.Registry, label: str, key: str, default: str | None = None
+) -> Any:
+    """The parameters of the plugin ``table.kind`` names (a built-in, an entry point or
+    module:attribute; ``default`` when the table has no kind), validated like every table."""
     if not isinstance(table, dict):
         raise ScenarioFileError(label, key, "must be a table")
-    kind = table.get("kind")
+    kind = table.get("kind", default)
     if not isinstance(kind, str):
-        raise ScenarioFileError(
-            label, f"{key}.kind", f"missing (choose from {', '.join(CONTROLLERS)}, an entry point "
-            "of canflock.controllers or module:attribute)",
-        )  # fmt: skip
+        raise ScenarioFileError(label, f"{key}.kind", f"missing ({registry.choices()})")
     try:
-        plugin = plugins.resolve(kind)
+        plugin = registry.resolve(kind)
     except plugins.PluginError as exc:
         raise ScenarioFileError(label, f"{key}.kind", str(exc)) from None
     names = {f.name for f in dataclasses.fields(plugin.params)}
     values = table if "kind" in names else {k: v for k, v in table.items() if k != "kind"}
     return _validate(plugin.params, values, label, key)
+
+
+def _controller(table: Any, label: str, key: str) -> Any:
+    """The parameters of the controller plugin ``table.kind`` names."""
+    return _plugin_table(table, plugins.CONTROLLERS, label, key)
 
 
 def _list(data: Any, label: str, key: str) -> list[Any]:
@@ -251,12 +253,14 @@ def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
     if "motors" in data:
         fields["motors"] = _validate(tuple[MotorParams, ...], data["motors"], label, "motors")
     simple = {
-        "plant": PlantModel, "topology": Topology, "rates": Rates, "initial": Initial,
+        "topology": Topology, "rates": Rates, "initial": Initial,
         "metrics": MetricsConfig,
     }  # fmt: skip
     for key, cls in simple.items():
         if key in data:
             fields[key] = _validate(cls, data[key], label, key)
+    if "plant" in data:
+        fields["plant"] = _plugin_table(data["plant"], plugins.PLANTS, label, "plant", "dc_motor")
     if "variation" in data:
         var = data["variation"]
         if not isinstance(var, dict):
@@ -274,7 +278,9 @@ def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
             for k, x in enumerate(_list(data["load"], label, "load"))
         )
     if "reference" in data:
-        fields["reference"] = _kind(data["reference"], REFERENCES, label, "reference", "sine")
+        fields["reference"] = _plugin_table(
+            data["reference"], plugins.REFERENCES, label, "reference", "sine"
+        )
     if "controller" in data:
         fields["controller"] = _controller(data["controller"], label, "controller")
     try:

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
+from canflock.control.compiled import kernels_for
 from canflock.control.controllers import OpenLoop
-from canflock.control.kernel import rk4_reduced
 from canflock.control.plants import MotorParams, PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.simulate import Trajectory, simulate
@@ -115,12 +115,18 @@ def test_fourth_order_first_order_lag() -> None:
 
 
 def test_rk4_step_local_error_is_fifth_order() -> None:
-    """One step of rk4_reduced with constant a, b: local error O(h^5), ratio 32 per halving."""
+    """One RK4 step of the DC motor's reduced model (the generated plant_advance) with constant
+    a, b: local error O(h^5), ratio 32 per halving."""
     a, b, u, x1, x2 = 4.0, 3.0, U, X10, X20
     x_inf = b * u / a
+    kernels = kernels_for(())
+    code = kernels.plant_code((2, "canflock.control.dynamics:dc_reduced"))
+    tab = np.array([[a, b, 0.0]] * 3)
     local = []
     for h in (0.1, 0.05, 0.025):
-        y1, y2 = rk4_reduced(x1, x2, u, h, a, a, a, b, b, b, 0.0, 0.0, 0.0)
+        x = np.array([x1, x2, 0.0])
+        kernels.module.plant_advance(code, x, u, h, 1, tab, 0, np.zeros(2))
+        y1, y2 = x[0], x[1]
         decay = math.exp(-a * h)
         e2 = x_inf + (x2 - x_inf) * decay
         e1 = x1 + x_inf * h + (x2 - x_inf) * (1 - decay) / a

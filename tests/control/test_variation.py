@@ -58,7 +58,7 @@ def test_km_reading_switches_the_scenario_to_km_form() -> None:
     s = Scenario(variation=Variation("km"), duration_s=1.0)
     assert s.b_form == "km"
     np.testing.assert_allclose(s.nominal_b(), B_KM)
-    _, b, _ = plant_tables(s)
+    b = plant_tables(s)[:, :, 1]  # the DC motor's channels: a, b, w
     np.testing.assert_allclose(b, B_KM[:, None] + 10 * np.sin(stage_grid(s))[None, :])
     _, b_long = Variation("km").evaluate(T, A_NOM, B_KM)
     assert b_long.min() > 2.5
