@@ -304,17 +304,27 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return path, value
 
 
+#: the tables whose ``kind`` names a plugin, and the kind a table without one has
+PLUGIN_TABLES: dict[str, tuple[plugins.Registry, str | None]] = {
+    "controller": (plugins.CONTROLLERS, None),
+    "plant": (plugins.PLANTS, "dc_motor"),
+    "reference": (plugins.REFERENCES, "sine"),
+}
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Set dotted keys in parsed TOML (``--set controller.k2=30``).
 
-    When an override changes ``controller.kind``, the old controller's gains that the new kind
-    does not know are dropped (gains given by overrides are kept, so a typo is still an error).
+    When an override changes the ``kind`` of the controller, the plant or the reference, the
+    old kind's keys that the new kind does not know are dropped (keys given by overrides are
+    kept, so a typo is still an error).
     """
     out = copy.deepcopy(data)
-    old_kind = (
-        out.get("controller", {}).get("kind") if isinstance(out.get("controller"), dict) else None
-    )
-    given: set[str] = set()
+    old_kinds = {
+        table: (out[table].get("kind", default) if isinstance(out.get(table), dict) else default)
+        for table, (_, default) in PLUGIN_TABLES.items()
+    }
+    given: dict[str, set[str]] = {table: set() for table in PLUGIN_TABLES}
     for text in overrides:
         path, value = parse_override(text)
         node = out
@@ -324,23 +334,26 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 raise ScenarioFileError("--set", ".".join(path), f"{part} is not a table")
             node = nxt
         node[path[-1]] = value
-        if path[0] == "controller" and len(path) == 2:
-            given.add(path[1])
-    ctrl = out.get("controller")
-    if isinstance(ctrl, dict) and ctrl.get("kind") != old_kind:
-        known = _fields_of(ctrl.get("kind"))
-        for key in [k for k in ctrl if known is not None and k not in known and k not in given]:
-            del ctrl[key]
+        if path[0] in given and len(path) == 2:
+            given[path[0]].add(path[1])
+    for table, (registry, default) in PLUGIN_TABLES.items():
+        node = out.get(table)
+        if not isinstance(node, dict) or node.get("kind", default) == old_kinds[table]:
+            continue
+        known = _fields_of(registry, node.get("kind", default))
+        for key in [k for k in node if known is not None and k not in known]:
+            if key not in given[table]:
+                del node[key]
     return out
 
 
-def _fields_of(kind: Any) -> set[str] | None:
-    """The keys a controller kind takes (with ``kind``); None when it does not resolve (the
-    error comes when the scenario is validated)."""
+def _fields_of(registry: plugins.Registry, kind: Any) -> set[str] | None:
+    """The keys a kind takes (with ``kind``); None when it does not resolve (the error comes
+    when the scenario is validated)."""
     if not isinstance(kind, str):
         return None
     try:
-        params = plugins.resolve(kind).params
+        params = registry.resolve(kind).params
     except plugins.PluginError:
         return None
     return {f.name for f in dataclasses.fields(params)} | {"kind"}
