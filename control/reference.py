@@ -259,23 +259,23 @@ REFERENCES: dict[str, type[Reference]] = {
 }
 
 
-class ReferenceError(ValueError):
+class ProfileError(ValueError):
     """A reference profile whose ``evaluate`` gives something other than (3, len(t)) floats."""
 
 
 def evaluate_reference(reference: object, t: np.ndarray) -> np.ndarray:
     """``reference.evaluate(t)`` as a (3, len(t)) float64 array: the built-in profiles' and a
-    plugin's alike. ReferenceError (one sentence) when a plugin's gives another shape or
+    plugin's alike. ProfileError (one sentence) when a plugin's gives another shape or
     raises; values that are not finite are returned as they are (the callers count them)."""
     name = type(reference).__name__
     try:
         out = np.asarray(reference.evaluate(t), dtype=np.float64)  # type: ignore[attr-defined]
     except Exception as exc:  # a plugin's own code: one sentence, not a traceback
-        raise ReferenceError(
+        raise ProfileError(
             f"reference {name}: evaluate raised {type(exc).__name__}: {exc}"
         ) from None
     if out.shape != (3, t.size):
-        raise ReferenceError(
+        raise ProfileError(
             f"reference {name}: evaluate(t) must give (3, len(t)) = (3, {t.size}) values "
             f"(angle, speed, acceleration), got shape {out.shape}"
         )

@@ -16,6 +16,7 @@ from typing import Any
 import can
 import numpy as np
 
+from canflock.control.reference import ProfileError, evaluate_reference
 from canflock.nodes.node import NodeBase, SampleLog
 from canflock.nodes.scheduler import LoopStats, loop_line
 from canflock.nodes.shell import run_node, ticks
@@ -56,7 +57,9 @@ class LeaderNode(NodeBase):
             # compile or load the numerics now, not on the first tick
             self.law.warm_up(1, self._theta, self._omega)
             self.plant.warm_up()
-        self.reference.evaluate(np.zeros(1))
+        self.reference_not_finite = 0  # periods whose f(t) was NaN or inf (the last held)
+        self._last_ref = (0.0, 0.0)
+        self._reference(0.0)
         self.log = SampleLog(LOG_COLUMNS)
         self.ignored_commands = 0
         bus.set_filters([{"can_id": ids.COMMAND_ID, "can_mask": 0x7FF, "extended": False}])
@@ -73,7 +76,7 @@ class LeaderNode(NodeBase):
             return
         j = max(self.j, round((now - self.t0) / self.period_s))  # skipped ticks stay skipped
         t = j * self.period_s
-        xd, vd, _ = self.reference.evaluate(np.array([t]))[:, 0]
+        xd, vd = self._reference(t)
         if self.motor:
             theta, omega = self.plant.state.theta, self.plant.state.omega
             self._theta[:] = (xd, theta)
@@ -94,6 +97,20 @@ class LeaderNode(NodeBase):
         self.frames += 1
         self.j = j + 1
         self.heartbeat(now, NmtState.OPERATIONAL, 1)
+
+    def _reference(self, t: float) -> tuple[float, float]:
+        """f(t) and its speed; a profile that gives a value that is not finite or raises (a
+        plugin's, past what the check before the run evaluated) is counted, and the last finite
+        value is sent again."""
+        try:
+            xd, vd, _ = evaluate_reference(self.reference, np.array([t]))[:, 0]
+        except ProfileError:  # a plugin's evaluate raised at this t: counted as well
+            xd = vd = math.nan
+        if math.isfinite(xd) and math.isfinite(vd):
+            self._last_ref = (float(xd), float(vd))
+        else:
+            self.reference_not_finite += 1
+        return self._last_ref
 
     def bus_now(self, fallback: float) -> float:
         """The shared clock right now (the tick time in lockstep use)."""
@@ -119,6 +136,7 @@ class LeaderNode(NodeBase):
             "frames_sent": self.frames,
             "periods": self.j,
             "ignored_commands": self.ignored_commands,
+            "reference_not_finite": self.reference_not_finite,
             "frames": self.counters(),
             "loop": loop,
         }
@@ -129,8 +147,15 @@ class LeaderNode(NodeBase):
         return out
 
     def report(self, loop: LoopStats | None) -> str:
-        """The summary line: frames sent and the loop's timing."""
-        return f"{self.name}: {self.frames} reference frames; {loop_line(loop)}"
+        """The summary line: frames sent and the loop's timing (and a reference that was not
+        finite)."""
+        bad = (
+            f"; the reference was NaN or inf in {self.reference_not_finite} periods (the last "
+            "finite value held)"
+            if self.reference_not_finite
+            else ""
+        )
+        return f"{self.name}: {self.frames} reference frames{bad}; {loop_line(loop)}"
 
 
 def main(args: argparse.Namespace) -> int:

@@ -16,7 +16,7 @@ import numpy as np
 
 from canflock.control import plugins
 from canflock.control.plugins import PluginError
-from canflock.control.reference import ReferenceError, evaluate_reference
+from canflock.control.reference import ProfileError, evaluate_reference
 from canflock.control.scenario import Scenario
 from canflock.rig.rig import Rig, leader_scenario
 
@@ -48,7 +48,7 @@ def _check_reference(s: Scenario) -> None:
     t = np.arange(s.steps + 1) * s.dt
     try:
         values = evaluate_reference(s.reference, t)
-    except ReferenceError as exc:
+    except ProfileError as exc:
         raise PluginError(f"reference {ref.name!r}: {exc}") from None
     bad = np.nonzero(~np.isfinite(values).all(axis=0))[0]
     if bad.size:

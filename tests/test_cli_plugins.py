@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from tests import plant_source
 from tests.plugin_source import MODULE, SOURCE
 
 CANFLOCK = [sys.executable, "-m", "canflock.cli"]
@@ -24,6 +25,7 @@ pytestmark = pytest.mark.xdist_group("plugin-kernels")
 def env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     folder = tmp_path_factory.mktemp("cli-plugins")
     (folder / f"{MODULE}.py").write_text(SOURCE)
+    (folder / f"{plant_source.MODULE}.py").write_text(plant_source.SOURCE)
     out = os.environ.copy()
     out["PYTHONPATH"] = os.pathsep.join(p for p in (str(folder), out.get("PYTHONPATH")) if p)
     return out
@@ -53,13 +55,28 @@ def test_simulate_runs_a_plugin_named_on_the_command_line(env: dict[str, str]) -
             "the step must take (p, i, theta, omega, w, mem, dt)",
         ),
         ("canflock_test_laws:NO_COMPILE", "its step does not compile: Unknown attribute"),
+        (
+            "plant.kind=canflock_test_plants:NO_COMPILE",
+            "plant 'untyped': its derivative does not compile: Unknown attribute",
+        ),
+        (
+            "plant.kind=canflock_test_plants:WRONG_SIGNATURE",
+            "the deriv must take (p, x, u, c) -> dx",
+        ),
+        ("plant.kind=canflock_test_plants:CHIRP", "is not a canflock PlantPlugin"),
+        ("reference.kind=canflock_test_plants:WRONG_SHAPE", "must give (3, len(t))"),
+        (
+            "reference.nan_after_s=2.5 reference.kind=canflock_test_plants:CHIRP",
+            "reference 'chirp': evaluate gives a value that is not finite at t = 2.5 s",
+        ),
     ],
 )
 def test_a_bad_plugin_is_one_line_and_exit_2_before_anything_starts(
     env: dict[str, str], tmp_path: Path, kind: str, says: str
 ) -> None:
     for cmd in (("simulate", "set-a"), ("demo", "set-a", "--no-zenoh", "--out", str(tmp_path))):
-        out = run(env, *cmd, "--set", f"controller.kind={kind}")
+        sets = kind.split() if "=" in kind else [f"controller.kind={kind}"]
+        out = run(env, *cmd, *(x for k in sets for x in ("--set", k)))
         assert out.returncode == 2, (cmd, out.stderr)
         lines = out.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("canflock: ") and says in lines[0], lines

@@ -12,14 +12,11 @@ from canflock.rig import warm
 from canflock.rig.scenario_file import load_rig
 
 # the kernels canflock and its tests call from Python: each is an entry of numba's cache. The
-# generated kernel module of the built-in laws (canflock.control.compiled) ...
-ENTRIES = {"law_one", "law_all", "run_batch", "run_network"}
-# ... the plant step of a motor process, from the kernel template itself ...
-KERNEL_ENTRIES = {"plant_advance"}
+# generated kernel module of the built-in laws and plants (canflock.control.compiled), with the
+# plant step of a motor process ...
+ENTRIES = {"law_one", "law_all", "run_batch", "run_network", "plant_advance"}
 # ... and the compiled parts of the built-in laws (canflock.control.laws)
 LAW_ENTRIES = {"apf_force", "apf_part"}
-# not inlined, called only from the entries: compiled (and cached) with them
-CALLEES = {"rk4_reduced", "rk4_electrical"}
 
 
 def compiled(module: object) -> set[str]:
@@ -41,9 +38,9 @@ def test_every_kernel_called_from_python_is_compiled() -> None:
     module = kernels_for(()).module
     assert compiled(module) >= ENTRIES
     assert compiled(laws) >= LAW_ENTRIES
-    assert compiled(kernel) >= KERNEL_ENTRIES
+    assert not compiled(kernel)  # the template runs nothing itself
     # a new kernel that is not inlined needs its place here and in the warm-up
-    assert not_inlined(module) <= ENTRIES | CALLEES
+    assert not_inlined(module) <= ENTRIES
     assert not_inlined(laws) <= LAW_ENTRIES
 
 

@@ -1,0 +1,75 @@
+"""A plant plugin and a reference plugin on the nodes (stepped clock, virtual-time segment):
+the motors integrate the plugin's derivative, the leader sends the plugin's profile, and a
+profile that turns NaN is counted by the leader (its last value held) while the rig runs on."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from canflock.control.simulate import simulate
+from canflock.protocol.ids import MotorStatus
+from canflock.rig import scenario_file as sf
+from tests.nodes.test_nodes_lockstep import Rig4
+from tests.plant_source import MODULE, SOURCE
+
+#: one worker runs every test of the test plants: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plant-kernels")
+
+
+@pytest.fixture(scope="module")
+def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    folder = tmp_path_factory.mktemp("node-plants")
+    (folder / f"{MODULE}.py").write_text(SOURCE)
+    sys.path.insert(0, str(folder))
+    try:
+        yield MODULE
+    finally:
+        sys.path.remove(str(folder))
+        sys.modules.pop(MODULE, None)
+
+
+def run_rig(overrides: list[str], seconds: float) -> Rig4:
+    r = Rig4(sf.load_rig("set-a", [f"scenario.duration_s={seconds}", *overrides]))
+    r.start()
+    r.run(seconds)
+    return r
+
+
+def test_a_plant_plugin_and_a_reference_plugin_run_on_the_nodes(module: str) -> None:
+    overrides = [f"plant.kind={module}:FRICTION", f"reference.kind={module}:CHIRP"]
+    r = run_rig(overrides, 3.0)
+    try:
+        assert all(m.status == MotorStatus.RUNNING for m in r.motors)
+        ref = r.leader.log.as_dict()
+        t = ref["t"]
+        np.testing.assert_allclose(ref["target"], np.sin(t + 0.1 * t * t), atol=1e-12)
+        lock = simulate(sf.load("set-a", ["scenario.duration_s=3.0", *overrides]))
+        for i, m in enumerate(r.motors, start=1):
+            s = m.samples.as_dict()
+            err = np.abs(s["ref_theta"] - s["theta"])[-100:]
+            assert np.nanmax(err) < 0.02  # APF+SMC tracks the chirp on the friction motors
+            # the node's plant ends where the lockstep run of the same plugins ends
+            assert abs(s["theta"][-1] - lock.theta[i, -1]) < 0.02
+        assert r.leader.reference_not_finite == 0
+    finally:
+        r.close()
+
+
+def test_a_reference_that_turns_nan_is_counted_and_held(module: str) -> None:
+    r = run_rig([f"reference.kind={module}:CHIRP", "reference.nan_after_s=1.0"], 2.0)
+    try:
+        leader = r.leader
+        assert leader.reference_not_finite > 900  # every period after 1 s
+        sent = leader.log.as_dict()
+        assert np.isfinite(sent["theta"]).all() and np.isfinite(sent["omega"]).all()
+        late = sent["t"] > 1.01
+        assert np.ptp(sent["theta"][late]) == 0.0  # the last finite value, held
+        assert leader.statistics(None)["reference_not_finite"] == leader.reference_not_finite
+        assert "the reference was NaN or inf" in leader.report(None)
+        assert all(m.status == MotorStatus.RUNNING for m in r.motors)
+    finally:
+        r.close()
