@@ -14,6 +14,7 @@ nav:
   - Getting started: index.md
   - Architecture: architecture.md
   - Write your own controller: controllers.md
+  - Write your own plant or profile: plants.md
   - References:
       - Command line: reference/cli.md
       - Scenario files: reference/scenario.md

@@ -187,7 +187,7 @@ def scenario_sections() -> list[Section]:
     """Every table of a scenario file, in the order of ``scenario_file.SECTIONS``."""
     out = [
         Section("scenario", Scenario, keys=scenario_file.SCENARIO_KEYS),
-        Section("plant", PlantModel),
+        Section("plant", PlantModel, kind="dc_motor"),
         Section(
             "motors", MotorParams, array=True, sample=_MOTOR,
             note="One table per follower, in order (M1, M2, ...); without any, the followers "
@@ -516,7 +516,7 @@ def _intro(section: Section) -> str:
 
 def _kind_heading(section: Section, first: bool) -> str:
     default = ""
-    if section.path == "reference" and first:
+    if section.path in ("reference", "plant") and first:
         default = " (the default)"
     return f'### `kind = "{section.kind}"`{default}\n'
 
@@ -538,13 +538,15 @@ def page(title: str, head: str, sections: list[Section], top: str = "") -> str:
         if first:
             seen.add(section.path)
             kinds = ", ".join(f"`{s.kind}`" for s in sections if s.path == section.path)
-            choose = "default: `sine`" if section.path == "reference" else "required"
+            choose = {"reference": "default: `sine`", "plant": "default: `dc_motor`"}.get(
+                section.path, "required"
+            )
             lead = f"## `{heading}`\n\n`kind` ({choose}) chooses one of {kinds}"
-            if section.path.endswith("controller"):
+            if section.path in _PLUGIN_TABLES:
+                what, group, page, builtin = _PLUGIN_TABLES[section.path]
                 lead += (
-                    " (the built-in laws), or names a controller plugin: an entry point of the "
-                    "group `canflock.controllers` or `module:attribute` (see "
-                    "[Write your own controller](../controllers.md)); the other keys are its "
+                    f" ({builtin}), or names a {what} plugin: an entry point of the group "
+                    f"`{group}` or `module:attribute` (see {page}); the other keys are its "
                     "parameters"
                 )
             out.append(lead + ".\n")
@@ -552,6 +554,22 @@ def page(title: str, head: str, sections: list[Section], top: str = "") -> str:
         part = _kind_heading(section, first)
         out.append(part + ("\n" + intro + "\n" if intro else "") + "\n" + _table(section))
     return "\n".join(out)
+
+
+#: the tables whose kind may name a plugin: (what, entry-point group, page, the built-ins)
+_PLUGIN_TABLES = {
+    "controller": (
+        "controller", "canflock.controllers", "[Write your own controller](../controllers.md)",
+        "the built-in laws",
+    ),
+    "plant": (
+        "plant", "canflock.plants", "[Write your own plant](../plants.md)", "the paper's DC motor",
+    ),
+    "reference": (
+        "reference profile", "canflock.references",
+        "[a reference profile](../plants.md#a-reference-profile)", "the shipped profiles",
+    ),
+}  # fmt: skip
 
 
 def scenario_markdown() -> str:
