@@ -99,7 +99,7 @@ def load(source: str | Path, overrides: Sequence[str] = ()) -> Loaded:
 def simulate(what: Loaded | Rig | Scenario) -> Trajectory:
     """The lockstep simulation of a scenario (of a loaded one, or of a rig); ``.summary()``
     of the result has the metrics (J, convergence, chattering)."""
-    from canflock.rig.plugin_check import check_scenario
+    from canflock.control.check import check_scenario
 
     if isinstance(what, Loaded):
         what = what.rig

@@ -103,12 +103,21 @@ def kernels_for(
     plugins: Iterable[ControllerPlugin], plants: Iterable[tuple[int, str]] = ()
 ) -> Kernels:
     """The kernels that run every plugin in ``plugins`` and every plant model (dim, derivative)
-    in ``plants`` (and the built-ins). PluginError if a function cannot be imported or has the
-    wrong signature."""
+    in ``plants`` (and the built-ins): the module of exactly that set, or for plugins one this
+    process has loaded already for a larger set (a comparison of several plugins compiles each
+    kernel once; the built-ins alone always run their own module, warmed ahead). PluginError
+    if a function cannot be imported or has the wrong signature."""
     key = (steps_for(plugins), derivs_for(plants))
     with _LOCK:
-        if key not in _LOADED:
-            _LOADED[key] = _load(*key)
+        if key in _LOADED:
+            return _LOADED[key]
+        builtin = key == (BUILTIN_STEPS, BUILTIN_DERIVS)  # always its own, warmed module
+        for (steps, derivs), loaded in _LOADED.items():
+            # a module already loaded in this process that runs all of them and more: its
+            # kernels (compiled here once) serve this set of plugins as well
+            if not builtin and set(key[0]) <= set(steps) and set(key[1]) <= set(derivs):
+                return loaded
+        _LOADED[key] = _load(*key)
         return _LOADED[key]
 
 

@@ -11,7 +11,9 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from canflock.control.errors import ParamError, require_finite, require_nonnegative
-from canflock.control.plants import STRICT_DATA, MotorParams
+from canflock.control.plants import STRICT_DATA, disturbance
+
+__all__ = ["LOADS", "Load", "LoadSinusoid", "LoadStep", "disturbance"]
 
 
 def _motor_mask(motors: tuple[int, ...], n: int) -> np.ndarray:
@@ -75,17 +77,3 @@ class LoadSinusoid:
 
 Load = LoadStep | LoadSinusoid
 LOADS: dict[str, type[LoadStep] | type[LoadSinusoid]] = {"step": LoadStep, "sinusoid": LoadSinusoid}
-
-
-def disturbance(
-    loads: tuple[Load, ...], t: np.ndarray, motors: tuple[MotorParams, ...]
-) -> np.ndarray:
-    """w(t) = -T_L(t) / J as an (n, len(t)) array (zeros without loads)."""
-    n = len(motors)
-    total = np.zeros((n, t.size))
-    if not loads:
-        return total
-    for load in loads:
-        total += load.torque(t, n)
-    inertia = np.array([m.J_kgm2 for m in motors])[:, None]
-    return -total / inertia

@@ -36,14 +36,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from canflock.control.errors import ParamError, require_finite, require_positive
-
-if TYPE_CHECKING:
-    from canflock.control.scenario import Scenario
 
 BForm = Literal["paper", "km"]
 PlantKind = Literal["reduced", "electrical"]
@@ -129,20 +126,19 @@ class PlantModel:
             raise ParamError("b_form", f"unknown form {self.b_form!r} (paper or km)")
         require_positive("inductance_h", self.inductance_h)
 
-    # the plant plugin's hooks (canflock.control.plugins.PlantPlugin) -------------------------
-    def constants(self, scenario: Scenario) -> np.ndarray:
+    # the plant plugin's hooks (canflock.control.plugins.PlantPlugin), each given the validated
+    # canflock.control.scenario.Scenario (not imported here: the scenario imports this module)
+    def constants(self, scenario: Any) -> np.ndarray:
         """(n, 2): kappa = km / J and lam = R / L of each follower (p of the derivative)."""
         return self.electrical_constants(scenario.motors)
 
-    def tables(self, scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, ...]:
+    def tables(self, scenario: Any, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """a(t), b(t) (the scenario's variation around the nominal values of eq. 11, in its b
         form) and w(t) = -T_L / J (its loads), each (n, len(t))."""
-        from canflock.control.load import disturbance
-
         a, b = scenario.variation.evaluate(t, scenario.nominal_a(), scenario.nominal_b())
         return a, b, disturbance(scenario.load, t, scenario.motors)
 
-    def initial(self, scenario: Scenario) -> np.ndarray:
+    def initial(self, scenario: Any) -> np.ndarray:
         """(n, 2) angle and speed, or (n, 3) with the current for the electrical model: the
         scenario's ``initial.current_a``, else the current of electrical equilibrium at u = 0
         (di/dt = 0)."""
@@ -157,11 +153,11 @@ class PlantModel:
                 x0[i, 2] = steady_current(x0[i, 1], 0.0, a[i, 0], b[i, 0], kappa[i])
         return x0
 
-    def input_gain(self, scenario: Scenario) -> np.ndarray:
+    def input_gain(self, scenario: Any) -> np.ndarray:
         """The nominal b of each follower, in the scenario's b form."""
         return scenario.nominal_b()
 
-    def check(self, scenario: Scenario) -> None:
+    def check(self, scenario: Any) -> None:
         """The b form agrees with the variation reading; RK4 is stable on the electrical pole."""
         req = scenario.variation.required_b_form
         if req is not None and self.b_form not in (None, req):
@@ -200,3 +196,18 @@ def dc_model(params: PlantModel) -> tuple[int, str]:
     if params.model == "reduced":
         return 2, "canflock.control.dynamics:dc_reduced"
     return 3, "canflock.control.dynamics:dc_electrical"
+
+
+def disturbance(
+    loads: tuple[Any, ...], t: np.ndarray, motors: tuple[MotorParams, ...]
+) -> np.ndarray:
+    """w(t) = -T_L(t) / J as an (n, len(t)) array (zeros without loads): the loads of
+    ``canflock.control.load`` (each one's ``torque(t, n)``) on motors of inertia J."""
+    n = len(motors)
+    total = np.zeros((n, t.size))
+    if not loads:
+        return total
+    for load in loads:
+        total += load.torque(t, n)
+    inertia = np.array([m.J_kgm2 for m in motors])[:, None]
+    return -total / inertia

@@ -53,7 +53,7 @@ from canflock.control.controllers import (
     OpenLoop,
     RelativeCoupling,
 )
-from canflock.control.plants import STRICT_DATA, PlantModel, dc_model
+from canflock.control.plants import STRICT_DATA, PlantModel, dc_model, disturbance
 from canflock.control.reference import REFERENCES as BUILTIN_REFERENCES
 
 GROUP = "canflock.controllers"
@@ -279,8 +279,6 @@ class PlantPlugin:
         if callable(own):
             chans = own(scenario, t)
         else:
-            from canflock.control.load import disturbance
-
             chans = (disturbance(scenario.load, t, scenario.motors),)
         n = len(scenario.motors)
         shaped = [np.broadcast_to(np.asarray(c, dtype=np.float64), (n, t.size)) for c in chans]

@@ -316,8 +316,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     """Set dotted keys in parsed TOML (``--set controller.k2=30``).
 
     When an override changes the ``kind`` of the controller, the plant or the reference, the
-    old kind's keys that the new kind does not know are dropped (keys given by overrides are
-    kept, so a typo is still an error).
+    old kind's keys are dropped: from one built-in kind to another those the new kind does not
+    know (the laws share gains such as ``k1``), to or from a plugin all of them (a plugin's
+    ``c`` is not APF + SMC's). Keys given by overrides are kept, so a typo is still an error.
     """
     out = copy.deepcopy(data)
     old_kinds = {
@@ -337,13 +338,16 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if path[0] in given and len(path) == 2:
             given[path[0]].add(path[1])
     for table, (registry, default) in PLUGIN_TABLES.items():
-        node = out.get(table)
-        if not isinstance(node, dict) or node.get("kind", default) == old_kinds[table]:
+        section = out.get(table)
+        if not isinstance(section, dict) or section.get("kind", default) == old_kinds[table]:
             continue
-        known = _fields_of(registry, node.get("kind", default))
-        for key in [k for k in node if known is not None and k not in known]:
+        kind = section.get("kind", default)
+        known = _fields_of(registry, kind)
+        if known is not None and not {kind, old_kinds[table]} <= set(registry.builtin):
+            known = {"kind"}  # a plugin's key named like the old kind's is not the same gain
+        for key in [k for k in section if known is not None and k not in known]:
             if key not in given[table]:
-                del node[key]
+                del section[key]
     return out
 
 

@@ -8,7 +8,8 @@ none they are deselected too, and the summary says how to get one (mesa-vulkan-d
 Tests marked ``netns`` (root, network namespaces: the multi-host rig) run only when asked
 for, with ``-m netns`` (``./dev test-host``, which CI runs); so do the tests marked
 ``campaign`` (the fault campaign on the real rig, a heavy part: ``-m campaign``, which CI runs
-beside the whole campaign).
+beside the whole campaign) and ``notebook`` (the example notebooks executed: ``-m notebook``;
+``./dev notebook``, which CI runs, executes them the same way).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ _WHY = {
     "`./dev test-host` runs them",
     "campaign": "fault-campaign tests deselected: they run the campaign on the real rig; "
     "`pytest -m campaign` runs them (CI does, beside `canflock faults`)",
+    "notebook": "notebook tests deselected: they execute the example notebooks; "
+    "`./dev notebook` (CI) or `pytest -m notebook` runs them",
 }
 
 
@@ -48,7 +51,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         _deselect(config, items, "vcan")
     if not vulkan.available():
         _deselect(config, items, "viewer")
-    for marker in ("netns", "campaign"):  # only when asked for (-m netns, -m campaign)
+    for marker in ("netns", "campaign", "notebook"):  # only when asked for (-m netns, ...)
         if marker not in (config.getoption("markexpr") or ""):
             _deselect(config, items, marker)
 

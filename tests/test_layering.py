@@ -133,7 +133,7 @@ def test_no_package_imports_the_command_line() -> None:
 
 def test_no_package_imports_the_example_plugins() -> None:
     """examples/ is a user's package: canflock finds it by entry points, never by import."""
-    examples = {p.name for p in (ROOT / "examples").iterdir() if p.is_dir()}
+    examples = {p.name for p in (ROOT / "examples").iterdir() if (p / "src").is_dir()}
     names = {
         d.name for e in examples for d in (ROOT / "examples" / e / "src").iterdir() if d.is_dir()
     }

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from canflock.control import plugins
+from canflock.control.check import check_scenario
 from canflock.control.compiled import BUILTIN_DERIVS, kernels_for, source
 from canflock.control.controllers import OpenLoop
 from canflock.control.load import LoadStep
@@ -22,7 +23,6 @@ from canflock.control.scenario import Scenario
 from canflock.control.simulate import simulate, simulate_batch, stage_grid
 from canflock.control.variation import Step, Variation
 from canflock.rig import scenario_file
-from canflock.rig.plugin_check import check_scenario
 from canflock.rig.scenario_file import ScenarioFileError
 from tests.plant_source import MODULE, SOURCE
 
@@ -60,8 +60,12 @@ def python_rk4(s: Scenario, u: float, index: int) -> np.ndarray:
         for j in range(m):
             j0 = 2 * (k * m + j)
             k1 = deriv(p, x, u, tab[j0])
-            k2 = deriv(p, tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), u, tab[j0 + 1])
-            k3 = deriv(p, tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), u, tab[j0 + 1])
+            k2 = deriv(
+                p, tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), u, tab[j0 + 1]
+            )
+            k3 = deriv(
+                p, tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), u, tab[j0 + 1]
+            )
             k4 = deriv(p, tuple(a + h * b for a, b in zip(x, k3, strict=True)), u, tab[j0 + 2])
             x = tuple(
                 a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
@@ -225,8 +229,8 @@ def test_a_reference_plugin_drives_the_leader_and_the_simulator(mod: str) -> Non
     check_scenario(s)
     traj = simulate(s)
     t = traj.t
-    # set A's amplitude (1 rad) is a key of the chirp too, so it stays
-    np.testing.assert_allclose(traj.theta[0], np.sin(t + 0.15 * t * t), atol=1e-12)
+    # set A's sine amplitude is not taken over by a plugin (its default, 0.5 rad, is)
+    np.testing.assert_allclose(traj.theta[0], 0.5 * np.sin(t + 0.15 * t * t), atol=1e-12)
     assert traj.summary().J < 0.05  # the rig follows a rising frequency too
 
 
@@ -234,7 +238,10 @@ def test_a_reference_that_is_not_finite_or_has_the_wrong_shape_is_found_before_a
     mod: str,
 ) -> None:
     s = scenario_file.load("set-a", [f"reference.kind={mod}:CHIRP", "reference.nan_after_s=4.5"])
-    with pytest.raises(PluginError, match=r"reference 'chirp': evaluate gives a value that is not finite at t = 4\.5 s"):
+    with pytest.raises(
+        PluginError,
+        match=r"reference 'chirp': evaluate gives a value that is not finite at t = 4\.5 s",
+    ):
         check_scenario(s)
     s = scenario_file.load("set-a", [f"reference.kind={mod}:WRONG_SHAPE"])
     with pytest.raises(PluginError, match=r"must give \(3, len\(t\)\).*got shape \(2, "):
@@ -244,7 +251,7 @@ def test_a_reference_that_is_not_finite_or_has_the_wrong_shape_is_found_before_a
 def test_the_built_in_profiles_are_reference_plugins() -> None:
     names = list(plugins.REFERENCES.builtin)
     assert names == ["sine", "multisine", "step", "ramp", "trapezoid", "scurve"]
-    with pytest.raises(ScenarioFileError, match="an entry point of canflock.references"):
+    with pytest.raises(ScenarioFileError, match=r"an entry point of canflock\.references"):
         scenario_file.load("set-a", ["reference.kind=zigzag"])
     assert kernels_for(()).derivs == BUILTIN_DERIVS
     assert np.isfinite(simulate(scenario_file.load("set-a", ["scenario.duration_s=0.1"])).u).all()

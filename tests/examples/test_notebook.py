@@ -129,10 +129,8 @@ def test_the_runner_refuses_a_notebook_that_is_not_there(
 
 @pytest.mark.notebook
 def test_the_notebook_runs_and_prints_a_finite_j_and_exit_code_0(
-    tmp_path: Path, request: pytest.FixtureRequest
+    tmp_path: Path,
 ) -> None:
-    if "notebook" not in (request.config.getoption("markexpr") or ""):
-        pytest.skip("another -m replaced the default one: run it with -m notebook")
     proc = subprocess.run(
         [sys.executable, str(RUNNER), "--out", str(tmp_path), str(NOTEBOOK)],
         capture_output=True, text=True, check=False,

@@ -46,7 +46,7 @@ def test_a_plant_plugin_and_a_reference_plugin_run_on_the_nodes(module: str) -> 
         assert all(m.status == MotorStatus.RUNNING for m in r.motors)
         ref = r.leader.log.as_dict()
         t = ref["t"]
-        np.testing.assert_allclose(ref["target"], np.sin(t + 0.1 * t * t), atol=1e-12)
+        np.testing.assert_allclose(ref["target"], 0.5 * np.sin(t + 0.1 * t * t), atol=1e-12)
         lock = simulate(sf.load("set-a", ["scenario.duration_s=3.0", *overrides]))
         for i, m in enumerate(r.motors, start=1):
             s = m.samples.as_dict()
