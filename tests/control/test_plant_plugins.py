@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -261,3 +262,24 @@ def test_open_loop_on_a_plugin_plant_has_the_plants_input_gain(mod: str) -> None
     s = friction(mod)
     assert isinstance(s.controller, type(s.controller)) and not isinstance(s.controller, OpenLoop)
     np.testing.assert_allclose(plugins.plant_of(s.plant).input_gain(s.plant, s), 1.4 / 0.6)
+
+
+def test_plants_and_profiles_are_found_by_entry_point(mod: str, tmp_path: Path) -> None:
+    """A package's entry points (groups canflock.plants, canflock.references) name them."""
+    dist = tmp_path / "my_plants-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plants\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(
+        f"[canflock.plants]\nfriction = {mod}:FRICTION\n\n"
+        f"[canflock.references]\nchirp = {mod}:CHIRP\nbroken = {mod}:NOPE\n"
+    )
+    sys.path.insert(0, str(tmp_path))
+    try:
+        s = scenario_file.load("set-a", ["plant.kind=friction", "reference.kind=chirp"])
+        assert type(s.plant).__name__ == "Friction" and type(s.reference).__name__ == "Chirp"
+        with pytest.raises(ScenarioFileError) as err:
+            scenario_file.load("set-a", ["reference.kind=broken"])
+        assert "reference 'broken' (entry point" in err.value.reason, err.value
+        assert "cannot import it" in err.value.reason
+    finally:
+        sys.path.remove(str(tmp_path))
