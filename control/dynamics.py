@@ -8,8 +8,8 @@ Each is a *derivative function* with the signature every plant plugin has::
     x   tuple        the state (dim floats): x[0] the angle (rad), x[1] the speed (rad/s), then
                      whatever else the plant needs (the DC motor's armature current, A)
     u   float        the control output, held over the control period (zero-order hold)
-    c   float64[:]   the plant's time-varying channels at this instant (its ``tables()``, on
-                     the RK4 half-step grid, so every stage reads its exact value)
+    c   tuple        the plant's time-varying channels at this instant, C floats (its
+                     ``tables()`` on the RK4 half-step grid: every stage reads its exact value)
     dx  tuple        dx/dt, dim floats
 
 They are plain Python functions: ``canflock.control.compiled`` compiles them (numba, inlined)
@@ -26,14 +26,14 @@ import numpy as np
 
 
 def dc_reduced(
-    p: np.ndarray, x: tuple[float, float], u: float, c: np.ndarray
+    p: np.ndarray, x: tuple[float, float], u: float, c: tuple[float, float, float]
 ) -> tuple[float, float]:
     """Eq. 11: x1' = x2, x2' = -a x2 + b u + w."""
     return x[1], -c[0] * x[1] + c[1] * u + c[2]
 
 
 def dc_electrical(
-    p: np.ndarray, x: tuple[float, float, float], u: float, c: np.ndarray
+    p: np.ndarray, x: tuple[float, float, float], u: float, c: tuple[float, float, float]
 ) -> tuple[float, float, float]:
     """Eq. 10 in the (a, b, kappa, lam) form of ``canflock.control.plants``: (x1', x2', i')."""
     return x[1], p[0] * x[2] + c[2], p[1] * ((c[1] * u - c[0] * x[1]) / p[0] - x[2])

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from canflock.control.compiled import Kernels, kernels_for
-from canflock.control.plugins import BUILTIN, ControllerPlugin, PluginError, plugin_of
+from canflock.control.plugins import BUILTIN, ControllerPlugin, Dynamics, PluginError, plugin_of
 
 
 @dataclass(frozen=True)
@@ -38,11 +38,9 @@ class Compiled:
     n_mem: int
 
 
-def compile_group(
-    controllers: Sequence[object], plants: Sequence[tuple[int, str]] = ()
-) -> Compiled:
+def compile_group(controllers: Sequence[object], plants: Sequence[Dynamics] = ()) -> Compiled:
     """Kernels, codes and packed parameters for these controllers (one per scenario), in a
-    kernel module that also integrates the plant models ``plants`` (dim, derivative)."""
+    kernel module that also integrates the plant dynamics ``plants``."""
     plugins = [plugin_of(c) for c in controllers]
     kernels = kernels_for(plugins, plants)
     packs = [pl.pack(c) for pl, c in zip(plugins, controllers, strict=True)]

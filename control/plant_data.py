@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from canflock.control.plugins import PlantPlugin, plant_of
+from canflock.control.plugins import Dynamics, PlantPlugin, plant_of
 from canflock.control.scenario import Scenario
 
 
@@ -30,12 +30,12 @@ def width(dim: int) -> int:
 class PlantData:
     """One scenario's plant as the kernels take it.
 
-    model: (dim, ``module:attribute`` of the derivative); constants (n, Q); x0 (n, W) the
+    model: the dynamics (dim, channels, derivative); constants (n, Q); x0 (n, W) the
     initial state padded with zeros to W = width(dim); gain (n,) the input gain.
     """
 
     plugin: PlantPlugin
-    model: tuple[int, str]
+    model: Dynamics
     constants: np.ndarray
     x0: np.ndarray
     gain: np.ndarray
@@ -50,7 +50,7 @@ def plant_data(s: Scenario) -> PlantData:
     """The plant of ``s`` through its plugin's hooks (PluginError for a hook's bad output)."""
     plugin = plant_of(s.plant)
     model = plugin.model(s.plant)
-    dim = model[0]
+    dim = model.dim
     x0 = np.zeros((s.n, width(dim)))
     x0[:, :dim] = plugin.initial(s.plant, s)
     return PlantData(plugin, model, plugin.constants(s.plant, s), x0, plugin.input_gain(s.plant, s))

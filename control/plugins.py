@@ -41,7 +41,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -200,6 +200,15 @@ def function_ref(what: str, role: str, fn: Callable[..., Any] | str) -> str:
     return f"{raw.__module__}:{qual}"
 
 
+class Dynamics(NamedTuple):
+    """What a kernel integrates for a plant: its state dimension, its number of channels and
+    its derivative function (``module:attribute``)."""
+
+    dim: int
+    channels: int
+    deriv: str
+
+
 @dataclass(frozen=True)
 class PlantPlugin:
     """A plant: ``params`` (a dataclass of its own: a scenario's ``[plant]`` table), ``dim``
@@ -252,10 +261,11 @@ class PlantPlugin:
             raise PluginError(f"{what}: channels must be a tuple of names (got {self.channels!r})")
         PLANTS.register(self)
 
-    def model(self, params: object) -> tuple[int, str]:
-        """(dim, ``module:attribute`` of the derivative) that ``params`` run."""
+    def model(self, params: object) -> Dynamics:
+        """The dynamics that ``params`` run: dim, channels, derivative."""
         dim, deriv = self.select(params) if self.select is not None else (self.dim, self.deriv)
-        return dim, function_ref(f"plant {self.name!r}", "deriv", deriv)
+        ref = function_ref(f"plant {self.name!r}", "deriv", deriv)
+        return Dynamics(dim, len(self.channels), ref)
 
     def deriv_function(self, params: object | None = None) -> Callable[..., Any]:
         """The derivative as a Python function (imported if given by name), signature checked."""
@@ -292,7 +302,7 @@ class PlantPlugin:
 
     def initial(self, params: object, scenario: Any) -> np.ndarray:
         """(n, dim) float64: the initial state."""
-        dim = self.model(params)[0]
+        dim = self.model(params).dim
         own = getattr(params, "initial", None)
         n = len(scenario.motors)
         if callable(own):

@@ -60,14 +60,16 @@ def python_rk4(s: Scenario, u: float, index: int) -> np.ndarray:
     for k in range(s.steps):
         for j in range(m):
             j0 = 2 * (k * m + j)
-            k1 = deriv(p, x, u, tab[j0])
+            k1 = deriv(p, x, u, tuple(tab[j0]))
             k2 = deriv(
-                p, tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), u, tab[j0 + 1]
+                p, tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), u, tuple(tab[j0 + 1])
             )
             k3 = deriv(
-                p, tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), u, tab[j0 + 1]
+                p, tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), u, tuple(tab[j0 + 1])
             )
-            k4 = deriv(p, tuple(a + h * b for a, b in zip(x, k3, strict=True)), u, tab[j0 + 2])
+            k4 = deriv(
+                p, tuple(a + h * b for a, b in zip(x, k3, strict=True)), u, tuple(tab[j0 + 2])
+            )
             x = tuple(
                 a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from canflock.control.compiled import kernels_for
+from canflock.control.compiled import BUILTIN_DERIVS, kernels_for
 from canflock.control.controllers import OpenLoop
 from canflock.control.plants import MotorParams, PlantModel
 from canflock.control.scenario import Initial, Rates, Scenario
@@ -120,7 +120,7 @@ def test_rk4_step_local_error_is_fifth_order() -> None:
     a, b, u, x1, x2 = 4.0, 3.0, U, X10, X20
     x_inf = b * u / a
     kernels = kernels_for(())
-    code = kernels.plant_code((2, "canflock.control.dynamics:dc_reduced"))
+    code = kernels.plant_code(BUILTIN_DERIVS[0])  # the reduced DC motor
     tab = np.array([[a, b, 0.0]] * 3)
     local = []
     for h in (0.1, 0.05, 0.025):
