@@ -291,14 +291,22 @@ class PlantPlugin:
         else:
             chans = (disturbance(scenario.load, t, scenario.motors),)
         n = len(scenario.motors)
-        shaped = [np.broadcast_to(np.asarray(c, dtype=np.float64), (n, t.size)) for c in chans]
-        if len(shaped) != len(self.channels):
+        chans = list(chans)
+        if len(chans) != len(self.channels):
             raise PluginError(
-                f"plant {self.name!r}: tables() gave {len(shaped)} channels for "
+                f"plant {self.name!r}: tables() gave {len(chans)} channels for "
                 f"{len(self.channels)} declared ({', '.join(self.channels)})"
             )
-        out = np.stack(shaped, axis=-1) if shaped else np.zeros((n, t.size, 0))
-        return np.ascontiguousarray(out)
+        out = np.empty((n, t.size, len(chans)))  # the kernels read a stage's channels at once
+        for j, c in enumerate(chans):
+            try:
+                out[:, :, j] = c  # broadcast: one value, one row per follower or per time
+            except ValueError:
+                raise PluginError(
+                    f"plant {self.name!r}: tables() channel {self.channels[j]!r} has shape "
+                    f"{np.shape(c)}, not ({n}, {t.size})"
+                ) from None
+        return out
 
     def initial(self, params: object, scenario: Any) -> np.ndarray:
         """(n, dim) float64: the initial state."""

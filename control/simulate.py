@@ -71,9 +71,11 @@ def plant_tables(s: Scenario) -> np.ndarray:
 
 
 class _Tables:
-    """Unique plant and reference tables of a batch (scenarios that share them share memory)."""
+    """Unique plant and reference tables of a batch (scenarios that share them share memory);
+    ``shared``: the DC motor's tables already computed for an earlier chunk of the same batch."""
 
-    def __init__(self) -> None:
+    def __init__(self, shared: dict[object, np.ndarray] | None = None) -> None:
+        self.shared = {} if shared is None else shared
         self.plant: dict[object, int] = {}
         self.plant_rows: list[np.ndarray] = []
         self.ref: dict[object, int] = {}
@@ -87,7 +89,14 @@ class _Tables:
         )
         if key not in self.plant:
             self.plant[key] = len(self.plant_rows)
-            self.plant_rows.append(plant_tables(s))
+            if isinstance(s.plant, PlantModel):  # by value: the same tables in a later chunk
+                if key not in self.shared:
+                    if sum(a.nbytes for a in self.shared.values()) > CHUNK_BYTES:
+                        self.shared.clear()  # bounded: a sweep of many variations
+                    self.shared[key] = plant_tables(s)
+                self.plant_rows.append(self.shared[key])
+            else:
+                self.plant_rows.append(plant_tables(s))
         return self.plant[key]
 
     def ref_index(self, s: Scenario) -> int:
@@ -126,11 +135,14 @@ def _graph_key(s: Scenario) -> object:
         return id(s.controller), s.topology
 
 
-def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
-    """Run scenarios of one shape (n, K, dt, substeps) in one kernel call."""
+def _run_group(
+    group: Sequence[Scenario], shared: dict[object, np.ndarray] | None = None
+) -> list[Trajectory]:
+    """Run scenarios of one shape (n, K, dt, substeps) in one kernel call (``shared``: the
+    plant tables of earlier chunks of a batch)."""
     s0 = group[0]
     B, n, K = len(group), s0.n, s0.steps
-    tables = _Tables()
+    tables = _Tables(shared)
     tab_idx = np.array([tables.plant_index(s) for s in group], dtype=np.int64)
     ref_idx = np.array([tables.ref_index(s) for s in group], dtype=np.int64)
     S = tables.plant_rows[0].shape[1]
@@ -224,6 +236,7 @@ def simulate_batch(
     recorded data (or ``chunk`` scenarios); ``progress(k)`` is called after each chunk of k.
     """
     order = sorted(range(len(scenarios)), key=lambda i: (_shape_key(scenarios[i]), i))
+    shared: dict[object, np.ndarray] = {}  # the DC motor's tables, computed once per batch
     pending: dict[int, Trajectory] = {}
     emitted = 0
     pos = 0
@@ -236,7 +249,7 @@ def simulate_batch(
         while end < len(order) and end - pos < size and _shape_key(scenarios[order[end]]) == key:
             end += 1
         idx = order[pos:end]
-        for i, traj in zip(idx, _run_group([scenarios[i] for i in idx]), strict=True):
+        for i, traj in zip(idx, _run_group([scenarios[i] for i in idx], shared), strict=True):
             pending[i] = traj
         if progress is not None:
             progress(len(idx))

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from tests import plant_source
 from tests.plugin_source import MODULE, SOURCE
 
 CANFLOCK = [sys.executable, "-m", "canflock.cli"]
@@ -25,7 +24,6 @@ pytestmark = pytest.mark.xdist_group("plugin-kernels")
 def env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     folder = tmp_path_factory.mktemp("cli-plugins")
     (folder / f"{MODULE}.py").write_text(SOURCE)
-    (folder / f"{plant_source.MODULE}.py").write_text(plant_source.SOURCE)
     out = os.environ.copy()
     out["PYTHONPATH"] = os.pathsep.join(p for p in (str(folder), out.get("PYTHONPATH")) if p)
     return out
@@ -37,8 +35,13 @@ def run(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_simulate_runs_a_plugin_named_on_the_command_line(env: dict[str, str]) -> None:
-    out = run(env, "simulate", "set-a", "--set", "controller.kind=canflock_test_laws:PD", "--json")
+def test_simulate_runs_plugins_named_on_the_command_line(env: dict[str, str]) -> None:
+    """A plugin law on a plugin plant (the kernel the other plugin tests load first)."""
+    out = run(
+        env, "simulate", "set-a", "--json",
+        "--set", "controller.kind=canflock_test_plugins:PD",
+        "--set", "plant.kind=canflock_test_plugins:FRICTION",
+    )  # fmt: skip
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["metrics"]["diverged_at_s"] is None
@@ -49,24 +52,24 @@ def test_simulate_runs_a_plugin_named_on_the_command_line(env: dict[str, str]) -
     ("kind", "says"),
     [
         ("no_such_module_abc:PD", "cannot import 'no_such_module_abc'"),
-        ("canflock_test_laws:NOPE", "module 'canflock_test_laws' has no 'NOPE'"),
+        ("canflock_test_plugins:NOPE", "module 'canflock_test_plugins' has no 'NOPE'"),
         (
-            "canflock_test_laws:WRONG_SIGNATURE",
+            "canflock_test_plugins:WRONG_SIGNATURE",
             "the step must take (p, i, theta, omega, w, mem, dt)",
         ),
-        ("canflock_test_laws:NO_COMPILE", "its step does not compile: Unknown attribute"),
+        ("canflock_test_plugins:NO_COMPILE", "its step does not compile: Unknown attribute"),
         (
-            "plant.kind=canflock_test_plants:NO_COMPILE",
+            "plant.kind=canflock_test_plugins:PLANT_NO_COMPILE",
             "plant 'untyped': its derivative does not compile: Unknown attribute",
         ),
         (
-            "plant.kind=canflock_test_plants:WRONG_SIGNATURE",
+            "plant.kind=canflock_test_plugins:PLANT_WRONG_SIGNATURE",
             "the deriv must take (p, x, u, c) -> dx",
         ),
-        ("plant.kind=canflock_test_plants:CHIRP", "is not a canflock PlantPlugin"),
-        ("reference.kind=canflock_test_plants:WRONG_SHAPE", "must give (3, len(t))"),
+        ("plant.kind=canflock_test_plugins:CHIRP", "is not a canflock PlantPlugin"),
+        ("reference.kind=canflock_test_plugins:WRONG_SHAPE", "must give (3, len(t))"),
         (
-            "reference.nan_after_s=2.5 reference.kind=canflock_test_plants:CHIRP",
+            "reference.nan_after_s=2.5 reference.kind=canflock_test_plugins:CHIRP",
             "reference 'chirp': evaluate gives a value that is not finite at t = 2.5 s",
         ),
     ],

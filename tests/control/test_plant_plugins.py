@@ -25,10 +25,10 @@ from canflock.control.simulate import simulate, simulate_batch, stage_grid
 from canflock.control.variation import Step, Variation
 from canflock.rig import scenario_file
 from canflock.rig.scenario_file import ScenarioFileError
-from tests.plant_source import MODULE, SOURCE
+from tests.plugin_source import MODULE, SOURCE, load_union_kernel
 
-#: one worker runs every test of the test plants: one cold compile of their kernels, then the cache
-pytestmark = pytest.mark.xdist_group("plant-kernels")
+#: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plugin-kernels")
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +36,7 @@ def mod(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     folder = tmp_path_factory.mktemp("plants")
     (folder / f"{MODULE}.py").write_text(SOURCE)
     sys.path.insert(0, str(folder))
+    load_union_kernel()
     try:
         yield MODULE
     finally:
@@ -62,10 +63,16 @@ def python_rk4(s: Scenario, u: float, index: int) -> np.ndarray:
             j0 = 2 * (k * m + j)
             k1 = deriv(p, x, u, tuple(tab[j0]))
             k2 = deriv(
-                p, tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), u, tuple(tab[j0 + 1])
+                p,
+                tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)),
+                u,
+                tuple(tab[j0 + 1]),
             )
             k3 = deriv(
-                p, tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), u, tuple(tab[j0 + 1])
+                p,
+                tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)),
+                u,
+                tuple(tab[j0 + 1]),
             )
             k4 = deriv(
                 p, tuple(a + h * b for a, b in zip(x, k3, strict=True)), u, tuple(tab[j0 + 2])
@@ -186,7 +193,7 @@ def test_the_plants_parameters_are_checked_like_every_table(mod: str) -> None:
     [
         ("{m}:NOPE", r"plant '{m}:NOPE': module '{m}' has no 'NOPE'"),
         ("no_such_plants_abc:X", "cannot import 'no_such_plants_abc'"),
-        ("{m}:WRONG_SIGNATURE", "the deriv must take (p, x, u, c) -> dx (got (p, x, u))"),
+        ("{m}:PLANT_WRONG_SIGNATURE", "the deriv must take (p, x, u, c) -> dx (got (p, x, u))"),
         ("{m}:CHIRP", "is not a canflock PlantPlugin"),
         ("no_such_plant", "unknown kind 'no_such_plant' (choose from dc_motor, an entry point"),
     ],
@@ -201,7 +208,7 @@ def test_a_plant_that_cannot_be_used_is_one_sentence(mod: str, kind: str, says: 
 @pytest.mark.parametrize(
     ("name", "says"),
     [
-        ("NO_COMPILE", "plant 'untyped': its derivative does not compile: Unknown attribute"),
+        ("PLANT_NO_COMPILE", "plant 'untyped': its derivative does not compile: Unknown attribute"),
         ("TOO_FEW_STATES", "plant 'short': its derivative does not compile"),
     ],
 )

@@ -16,7 +16,7 @@ from canflock.control.law import Law, check
 from canflock.control.plugins import PluginError
 from canflock.control.simulate import simulate
 from canflock.rig import scenario_file
-from tests.plugin_source import MODULE, SOURCE
+from tests.plugin_source import MODULE, SOURCE, load_union_kernel
 
 #: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
 pytestmark = pytest.mark.xdist_group("plugin-kernels")
@@ -27,6 +27,7 @@ def laws(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     folder = tmp_path_factory.mktemp("plugins")
     (folder / f"{MODULE}.py").write_text(SOURCE)
     sys.path.insert(0, str(folder))
+    load_union_kernel()
     try:
         yield MODULE
     finally:
@@ -65,7 +66,9 @@ def test_the_built_in_laws_come_first_in_every_kernel(laws: str) -> None:
     builtin = kernels_for([])
     mine = kernels_for([plugins.resolve(f"{laws}:PD")])
     assert builtin.steps == BUILTIN_STEPS and mine.steps == (*BUILTIN_STEPS, f"{laws}:pd")
-    assert mine.path != builtin.path and mine.path.read_text() == source(mine.steps)
+    # the module of the union (PD and the friction plant, loaded first) serves PD alone
+    assert mine.path != builtin.path and mine.path.read_text() == source(mine.steps, mine.derivs)
+    assert len(mine.derivs) == len(builtin.derivs) + 1
     for name, plugin in plugins.BUILTIN.items():  # the classes' codes (results.json has them)
         assert builtin.code(plugin) == plugin.params.code, name
     assert mine.code(plugins.resolve(f"{laws}:PD")) == len(BUILTIN_STEPS)
@@ -84,7 +87,7 @@ def test_the_plugins_parameters_are_checked_like_every_table(laws: str) -> None:
     ("kind", "reason"),
     [
         ("no_such_module_xyz:PD", r"cannot import 'no_such_module_xyz' \(ModuleNotFoundError"),
-        ("{m}:NOPE", r"module 'canflock_test_laws' has no 'NOPE'"),
+        ("{m}:NOPE", r"module 'canflock_test_plugins' has no 'NOPE'"),
         ("{m}:NOT_A_PLUGIN", r"3 is not a canflock ControllerPlugin"),
         ("super_law", r"unknown kind 'super_law' \(choose from open_loop, apf"),
     ],
@@ -131,3 +134,16 @@ def test_a_local_step_cannot_be_imported_by_a_kernel() -> None:
 
     with pytest.raises(PluginError, match="must be a module-level function"):
         _ = plugins.ControllerPlugin("local", P, local).step_ref
+
+
+def test_a_kernel_loaded_for_more_plugins_serves_fewer_but_never_the_built_ins(
+    laws: str,
+) -> None:
+    from canflock.control.compiled import BUILTIN_DERIVS
+
+    union = kernels_for([plugins.resolve(f"{laws}:PD")], [])
+    assert union.derivs != BUILTIN_DERIVS  # the union module of the fixture, friction in it
+    plant = plugins.PLANTS.resolve(f"{laws}:FRICTION")
+    assert kernels_for([], [plant.model(plant.params())]) is union
+    builtin = kernels_for([])
+    assert builtin is not union and builtin.derivs == BUILTIN_DERIVS

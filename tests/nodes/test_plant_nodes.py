@@ -14,10 +14,10 @@ from canflock.control.simulate import simulate
 from canflock.protocol.ids import MotorStatus
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
-from tests.plant_source import MODULE, SOURCE
+from tests.plugin_source import MODULE, SOURCE, load_union_kernel
 
-#: one worker runs every test of the test plants: one cold compile of their kernels, then the cache
-pytestmark = pytest.mark.xdist_group("plant-kernels")
+#: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
+pytestmark = pytest.mark.xdist_group("plugin-kernels")
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +25,7 @@ def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     folder = tmp_path_factory.mktemp("node-plants")
     (folder / f"{MODULE}.py").write_text(SOURCE)
     sys.path.insert(0, str(folder))
+    load_union_kernel()
     try:
         yield MODULE
     finally:

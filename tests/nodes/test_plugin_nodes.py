@@ -12,7 +12,7 @@ import pytest
 from canflock.protocol.ids import EmcyCode, EmcyReason, MotorStatus
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
-from tests.plugin_source import MODULE, SOURCE
+from tests.plugin_source import MODULE, SOURCE, load_union_kernel
 
 #: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
 pytestmark = pytest.mark.xdist_group("plugin-kernels")
@@ -23,6 +23,7 @@ def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     folder = tmp_path_factory.mktemp("node-plugins")
     (folder / f"{MODULE}.py").write_text(SOURCE)
     sys.path.insert(0, str(folder))
+    load_union_kernel()
     try:
         yield MODULE
     finally:
