@@ -7,6 +7,7 @@ shape and in memory-bounded chunks, through the compiled kernel (``canflock.cont
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -70,12 +71,38 @@ def plant_tables(s: Scenario) -> np.ndarray:
     return tables(s, stage_grid(s))
 
 
-class _Tables:
-    """Unique plant and reference tables of a batch (scenarios that share them share memory);
-    ``shared``: the DC motor's tables already computed for an earlier chunk of the same batch."""
+class _DCTables:
+    """The DC motor's channel tables by what they depend on, the most recently used last, at
+    most CHUNK_BYTES of them (or the one in use): a batch's chunks, and runs one after the
+    other of the same plant under other gains or initial states, compute them once. Nothing
+    outside reads them but the kernels (a trajectory's a and b are copies)."""
 
-    def __init__(self, shared: dict[object, np.ndarray] | None = None) -> None:
-        self.shared = {} if shared is None else shared
+    def __init__(self) -> None:
+        self._tables: dict[object, np.ndarray] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: object, s: Scenario) -> np.ndarray:
+        with self._lock:
+            found = self._tables.pop(key, None)
+            if found is None:
+                found = plant_tables(s)
+            self._tables[key] = found  # the most recent last
+            while len(self._tables) > 1 and self.nbytes() > CHUNK_BYTES:
+                del self._tables[next(iter(self._tables))]
+            return found
+
+    def nbytes(self) -> int:
+        """The memory the tables hold."""
+        return sum(a.nbytes for a in self._tables.values())
+
+
+_DC_TABLES = _DCTables()
+
+
+class _Tables:
+    """Unique plant and reference tables of a batch (scenarios that share them share memory)."""
+
+    def __init__(self) -> None:
         self.plant: dict[object, int] = {}
         self.plant_rows: list[np.ndarray] = []
         self.ref: dict[object, int] = {}
@@ -89,12 +116,8 @@ class _Tables:
         )
         if key not in self.plant:
             self.plant[key] = len(self.plant_rows)
-            if isinstance(s.plant, PlantModel):  # by value: the same tables in a later chunk
-                if key not in self.shared:
-                    if sum(a.nbytes for a in self.shared.values()) > CHUNK_BYTES:
-                        self.shared.clear()  # bounded: a sweep of many variations
-                    self.shared[key] = plant_tables(s)
-                self.plant_rows.append(self.shared[key])
+            if isinstance(s.plant, PlantModel):  # by value: kept for a later chunk or run
+                self.plant_rows.append(_DC_TABLES.get(key, s))
             else:
                 self.plant_rows.append(plant_tables(s))
         return self.plant[key]
@@ -135,14 +158,11 @@ def _graph_key(s: Scenario) -> object:
         return id(s.controller), s.topology
 
 
-def _run_group(
-    group: Sequence[Scenario], shared: dict[object, np.ndarray] | None = None
-) -> list[Trajectory]:
-    """Run scenarios of one shape (n, K, dt, substeps) in one kernel call (``shared``: the
-    plant tables of earlier chunks of a batch)."""
+def _run_group(group: Sequence[Scenario]) -> list[Trajectory]:
+    """Run scenarios of one shape (n, K, dt, substeps) in one kernel call."""
     s0 = group[0]
     B, n, K = len(group), s0.n, s0.steps
-    tables = _Tables(shared)
+    tables = _Tables()
     tab_idx = np.array([tables.plant_index(s) for s in group], dtype=np.int64)
     ref_idx = np.array([tables.ref_index(s) for s in group], dtype=np.int64)
     S = tables.plant_rows[0].shape[1]
@@ -213,7 +233,7 @@ def _run_group(
 def _channel(s: Scenario, tab: np.ndarray, name: str) -> np.ndarray:
     """(n, T) the plant's channel ``name`` (the DC motor's a or b), NaN for a plant without."""
     got = channel(s, tab, name)
-    return np.full(tab.shape[:2], np.nan) if got is None else got
+    return np.full(tab.shape[:2], np.nan) if got is None else got.copy()
 
 
 def simulate(scenario: Scenario) -> Trajectory:
@@ -236,7 +256,6 @@ def simulate_batch(
     recorded data (or ``chunk`` scenarios); ``progress(k)`` is called after each chunk of k.
     """
     order = sorted(range(len(scenarios)), key=lambda i: (_shape_key(scenarios[i]), i))
-    shared: dict[object, np.ndarray] = {}  # the DC motor's tables, computed once per batch
     pending: dict[int, Trajectory] = {}
     emitted = 0
     pos = 0
@@ -249,7 +268,7 @@ def simulate_batch(
         while end < len(order) and end - pos < size and _shape_key(scenarios[order[end]]) == key:
             end += 1
         idx = order[pos:end]
-        for i, traj in zip(idx, _run_group([scenarios[i] for i in idx], shared), strict=True):
+        for i, traj in zip(idx, _run_group([scenarios[i] for i in idx]), strict=True):
             pending[i] = traj
         if progress is not None:
             progress(len(idx))

@@ -292,3 +292,17 @@ def test_plants_and_profiles_are_found_by_entry_point(mod: str, tmp_path: Path) 
         assert "cannot import it" in err.value.reason
     finally:
         sys.path.remove(str(tmp_path))
+
+
+def test_the_dc_motors_tables_are_computed_once_for_runs_of_the_same_plant() -> None:
+    """Two runs of one plant under other gains share its tables; a trajectory's a and b are
+    its own copies (writing them changes no later run)."""
+    from canflock.control import simulate as sim
+
+    s = scenario_file.load("set-a", ["scenario.duration_s=1"])
+    first = simulate(s)
+    first.b[:] = -1.0
+    again = simulate(s.replace(controller=OpenLoop(u=0.0)))
+    np.testing.assert_array_equal(again.b, simulate(s).b)
+    assert (again.b > 0).all()
+    assert sim._DC_TABLES.nbytes() <= sim.CHUNK_BYTES or len(sim._DC_TABLES._tables) == 1
