@@ -214,6 +214,11 @@ def _print_summary(console: object, result: object) -> None:
                 f"[red]{name}: its control law gave NaN or inf ({st['law_not_finite']} time(s)); "
                 "it went to its safe stop and stayed there (EMCY 0x6200)[/red]"
             )
+        if st and st.get("plant_not_finite"):
+            console.print(
+                f"[red]{name}: its plant's state turned NaN or inf; it went to its safe stop "
+                "and stayed there, at the plant's last finite state (EMCY 0x6200)[/red]"
+            )
     bus = s.get("bus")
     if bus:
         console.print(

@@ -94,6 +94,8 @@ class MotorNode(NodeBase):
         self.rx_log = SampleLog(RX_COLUMNS)
         self.safe_stops = 0
         self.law_not_finite = 0  # calls of the law that gave NaN or inf (the first stops it)
+        self.plant_not_finite = 0  # 1 once the plant's state turned NaN or inf (it stops)
+        self._last_x = self.plant.state.x.copy()  # the last finite state of the plant
         self.missed_periods = 0
         self.emcy_sent = 0
         self.clamped = 0
@@ -134,18 +136,21 @@ class MotorNode(NodeBase):
         hold = self.rig.network.drive_hold_periods
         missed = 0
         while self.period < k:
-            self.plant.advance(self.u if hold == 0 or missed < hold else 0.0, self.period)
+            self._advance(self.u if hold == 0 or missed < hold else 0.0, self.period)
             self.period += 1
             missed += 1
         self.missed_periods += missed
         t = k * self.period_s + self.phase_s
+        self._check_plant()
         theta, omega = self.plant.state.theta, self.plant.state.omega
         ref_theta, ref_age = math.nan, math.nan
         if self.ref is None:
             u, self.status = 0.0, MotorStatus.WAITING
         else:
             ref_age = now - self.ref.rx_s
-            if ref_age <= self.rig.network.extrapolate_s and not self.law_not_finite:
+            if self.plant_not_finite:
+                u = 0.0  # a broken plant: no drive command any more
+            elif ref_age <= self.rig.network.extrapolate_s and not self.law_not_finite:
                 ref_theta = self.ref.theta + self.ref.omega * max(0.0, ref_age)
                 self._theta[0], self._omega[0] = ref_theta, self.ref.omega
                 self._theta[self.index], self._omega[self.index] = theta, omega
@@ -164,10 +169,31 @@ class MotorNode(NodeBase):
             t, theta, omega, u, self.plant.state.current, int(self.status), ref_theta, ref_age
         )
         self._publish(k, theta, omega, u)
-        self.plant.advance(u, k)
+        self._advance(u, k)
         self.period = k + 1
         nmt = NmtState.OPERATIONAL if self.status != MotorStatus.SAFE_STOP else NmtState.STOPPED
         self.heartbeat(now, nmt, self.status)
+
+    def _advance(self, u: float, period: int) -> None:
+        """The plant over one period, unless it broke (its state turned non-finite)."""
+        if not self.plant_not_finite:
+            self.plant.advance(u, period)
+
+    def _check_plant(self) -> None:
+        """A plant whose state turned NaN or inf (a plant plugin's, or parameters that make it
+        blow up): counted, an EMCY, the safe stop for the rest of the run; the state stays at
+        its last finite value, which the frames and samples carry (never a NaN on the bus)."""
+        if self.plant_not_finite:
+            return
+        x = self.plant.state.x  # the angle, speed and current the node reads and sends
+        if math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2]):
+            self._last_x[:] = x
+            return
+        x[:] = self._last_x
+        self.plant_not_finite = 1
+        self._set_status(MotorStatus.SAFE_STOP, quiet=True)
+        self.emcy(EmcyCode.USER_SOFTWARE, EmcyReason.PLANT_NOT_FINITE, 0)
+        self.emcy_sent += 1
 
     def _law_fault(self, u: float, omega: float) -> float:
         """The law gave NaN or inf: count it, send an EMCY and stay in the safe stop for the
@@ -278,6 +304,7 @@ class MotorNode(NodeBase):
             "final_status": self.status.name,
             "safe_stops": self.safe_stops,
             "law_not_finite": self.law_not_finite,
+            "plant_not_finite": self.plant_not_finite,
             "missed_periods": self.missed_periods,
             "emcy_sent": self.emcy_sent,
             "frames_clamped": self.clamped,
@@ -288,6 +315,8 @@ class MotorNode(NodeBase):
     def report(self, loop: LoopStats | None) -> str:
         """The summary line: periods, final status and the loop's timing."""
         fault = ", stopped: the law gave NaN or inf" if self.law_not_finite else ""
+        if self.plant_not_finite:
+            fault = ", stopped: the plant's state turned NaN or inf"
         return (
             f"{self.name}: {self.period} periods, status {self.status.name}{fault}; "
             f"{loop_line(loop)}"

@@ -98,6 +98,7 @@ class EmcyReason(enum.IntEnum):
     RESUMED = 5
     STATE_OUT_OF_RANGE = 6
     LAW_NOT_FINITE = 7  # the control law returned NaN or inf: the motor stopped for good
+    PLANT_NOT_FINITE = 8  # the plant's state turned NaN or inf: the motor stopped for good
 
 
 class StateFlags(enum.IntFlag):

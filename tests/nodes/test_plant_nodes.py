@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from canflock.control.simulate import simulate
-from canflock.protocol.ids import MotorStatus
+from canflock.protocol.ids import EmcyCode, EmcyReason, MotorStatus
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
 from tests.plugin_source import MODULE, SOURCE, load_union_kernel
@@ -72,5 +72,25 @@ def test_a_reference_that_turns_nan_is_counted_and_held(module: str) -> None:
         assert leader.statistics(None)["reference_not_finite"] == leader.reference_not_finite
         assert "the reference was NaN or inf" in leader.report(None)
         assert all(m.status == MotorStatus.RUNNING for m in r.motors)
+    finally:
+        r.close()
+
+
+def test_a_plant_that_turns_nan_stops_its_motor_and_the_rig_runs_on(module: str) -> None:
+    r = run_rig([f"plant.kind={module}:FRICTION", "plant.broken=2"], 1.5)
+    try:
+        broken = r.motors[1]
+        assert broken.status == MotorStatus.SAFE_STOP and broken.plant_not_finite == 1
+        samples = broken.samples.as_dict()
+        for key in ("u", "theta", "omega"):  # never a NaN in a sample or on the bus
+            assert np.isfinite(samples[key]).all(), key
+        late = samples["t"] > 0.6
+        assert np.ptp(samples["theta"][late]) == 0.0  # held at its last finite state
+        others = [m for k, m in enumerate(r.motors) if k != 1]
+        assert all(m.status == MotorStatus.RUNNING and m.plant_not_finite == 0 for m in others)
+        assert "the plant's state turned NaN or inf" in broken.report(None)
+        assert broken.statistics(None)["plant_not_finite"] == 1
+        emcy = [e for e in r.sup.emergencies if e["reason"] == EmcyReason.PLANT_NOT_FINITE]
+        assert [(e["node"], e["code"]) for e in emcy] == [(2, EmcyCode.USER_SOFTWARE)]
     finally:
         r.close()
