@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import sys
+from typing import Any
 from pathlib import Path
 
 
@@ -146,6 +147,23 @@ def _run(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _not_finite_lines(nodes: dict[str, Any]) -> list[str]:
+    """One line per node whose law or plant gave NaN or inf (it stopped for the run)."""
+    out = []
+    for name, st in nodes.items():
+        if st and st.get("law_not_finite"):
+            out.append(
+                f"{name}: its control law gave NaN or inf ({st['law_not_finite']} time(s)); "
+                "it went to its safe stop and stayed there (EMCY 0x6200)"
+            )
+        if st and st.get("plant_not_finite"):
+            out.append(
+                f"{name}: its plant's state turned NaN or inf; it went to its safe stop and "
+                "stayed there, at the plant's last finite state (EMCY 0x6200)"
+            )
+    return out
+
+
 def _print_summary(console: object, result: object) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -208,17 +226,8 @@ def _print_summary(console: object, result: object) -> None:
             str(fr["lost"]),
         )
     console.print(table)
-    for name, st in s["nodes"].items():
-        if st and st.get("law_not_finite"):
-            console.print(
-                f"[red]{name}: its control law gave NaN or inf ({st['law_not_finite']} time(s)); "
-                "it went to its safe stop and stayed there (EMCY 0x6200)[/red]"
-            )
-        if st and st.get("plant_not_finite"):
-            console.print(
-                f"[red]{name}: its plant's state turned NaN or inf; it went to its safe stop "
-                "and stayed there, at the plant's last finite state (EMCY 0x6200)[/red]"
-            )
+    for line in _not_finite_lines(s["nodes"]):
+        console.print(f"[red]{line}[/red]")
     bus = s.get("bus")
     if bus:
         console.print(

@@ -7,7 +7,6 @@ shape and in memory-bounded chunks, through the compiled kernel (``canflock.cont
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -79,17 +78,17 @@ class _DCTables:
 
     def __init__(self) -> None:
         self._tables: dict[object, np.ndarray] = {}
-        self._lock = threading.Lock()
 
     def get(self, key: object, s: Scenario) -> np.ndarray:
-        with self._lock:
-            found = self._tables.pop(key, None)
-            if found is None:
-                found = plant_tables(s)
-            self._tables[key] = found  # the most recent last
-            while len(self._tables) > 1 and self.nbytes() > CHUNK_BYTES:
-                del self._tables[next(iter(self._tables))]
-            return found
+        """The tables of ``key``, computed for ``s`` unless kept. Two threads at once may
+        compute the same tables twice, never wrong ones (the dict's operations are atomic)."""
+        found = self._tables.pop(key, None)
+        if found is None:
+            found = plant_tables(s)
+        self._tables[key] = found  # the most recent last
+        while len(self._tables) > 1 and self.nbytes() > CHUNK_BYTES:
+            self._tables.pop(next(iter(self._tables)), None)
+        return found
 
     def nbytes(self) -> int:
         """The memory the tables hold."""
