@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import datetime
 import sys
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
