@@ -1,9 +1,10 @@
 """One module of controller, plant and reference plugins for the tests, written where a test
 wants it: the same source everywhere, so every test that runs these plugins shares their
-compiled kernels. ``load_union_kernel()``, first in a process, loads the kernel module of the PD
-law with the friction plant: the sets of these plugins the tests run are subsets of it, which a
-process serves from that module (``canflock.control.compiled``), so one compile of each kernel
-covers them all."""
+compiled kernels. ``load_union_kernel()``, first in a process, loads the kernel module of the
+PD and open-loop laws with the friction plant and the DC motor: the sets the tests simulate are
+subsets of it, which a process serves from that module (``canflock.control.compiled``), so one
+compile of each kernel covers them all. The tests run these plugins under those laws (the
+built-in APF + SMC in a plugin's kernel would make it twice as slow to compile)."""
 
 from __future__ import annotations
 
@@ -207,10 +208,11 @@ SOURCE = textwrap.dedent(
 
 
 def load_union_kernel() -> None:
-    """Load (not compile: numba compiles on the first call) the kernel module of the PD law
-    with the friction plant; MODULE must be importable."""
+    """Load (not compile: numba compiles on the first call) the tests' union kernel module;
+    MODULE must be importable."""
     from canflock.control import plugins
-    from canflock.control.compiled import kernels_for
+    from canflock.control.compiled import BUILTIN_DERIVS, kernels_for
 
     plant = plugins.PLANTS.resolve(f"{MODULE}:FRICTION")
-    kernels_for([plugins.resolve(f"{MODULE}:PD")], [plant.model(plant.params())])
+    laws = [plugins.resolve(f"{MODULE}:PD"), plugins.resolve("open_loop")]
+    kernels_for(laws, [plant.model(plant.params()), *BUILTIN_DERIVS])

@@ -77,7 +77,10 @@ def test_simulate_runs_plugins_named_on_the_command_line(env: dict[str, str]) ->
 def test_a_bad_plugin_is_one_line_and_exit_2_before_anything_starts(
     env: dict[str, str], tmp_path: Path, kind: str, says: str
 ) -> None:
-    for cmd in (("simulate", "set-a"), ("demo", "set-a", "--no-zenoh", "--out", str(tmp_path))):
+    commands = [("simulate", "set-a"), ("demo", "set-a", "--no-zenoh", "--out", str(tmp_path))]
+    if "does not compile" in says:  # the same check: numba's failure once is enough
+        commands = commands[1:]
+    for cmd in commands:
         sets = kind.split() if "=" in kind else [f"controller.kind={kind}"]
         out = run(env, *cmd, *(x for k in sets for x in ("--set", k)))
         assert out.returncode == 2, (cmd, out.stderr)

@@ -45,7 +45,11 @@ def mod(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 def friction(mod: str, *more: str) -> Scenario:
-    return scenario_file.load("set-a", [f"plant.kind={mod}:FRICTION", *more])
+    """Set A on the friction plant under the test PD law (the tests' union kernel: see
+    tests/plugin_source.py)."""
+    return scenario_file.load(
+        "set-a", [f"plant.kind={mod}:FRICTION", f"controller.kind={mod}:PD", *more]
+    )
 
 
 def python_rk4(s: Scenario, u: float, index: int) -> np.ndarray:
@@ -110,7 +114,7 @@ def test_a_plant_plugin_runs_its_own_derivative_in_the_lockstep_simulator(mod: s
     assert (traj.current == 0.0).all()  # two states: nothing in the current column
 
 
-def test_set_a_converges_on_a_plant_plugin_under_apf_smc(mod: str) -> None:
+def test_set_a_converges_on_a_plant_plugin_under_a_plugin_law(mod: str) -> None:
     traj = simulate(friction(mod))
     summary = traj.summary()
     assert traj.diverged_at_s is None and summary.J < 0.05

@@ -62,16 +62,24 @@ def test_a_plugin_law_is_its_python_step_with_its_memory(laws: str) -> None:
     assert law.z[1, 0] == pytest.approx(3 * s.dt) and law.z[0, 0] == 0.0
 
 
-def test_the_built_in_laws_come_first_in_every_kernel(laws: str) -> None:
+def test_the_built_ins_have_their_module_and_a_plugin_set_exactly_its_own(laws: str) -> None:
+    from canflock.control.compiled import BUILTIN_DERIVS, key_for
+
     builtin = kernels_for([])
-    mine = kernels_for([plugins.resolve(f"{laws}:PD")])
-    assert builtin.steps == BUILTIN_STEPS and mine.steps == (*BUILTIN_STEPS, f"{laws}:pd")
-    # the module of the union (PD and the friction plant, loaded first) serves PD alone
-    assert mine.path != builtin.path and mine.path.read_text() == source(mine.steps, mine.derivs)
-    assert len(mine.derivs) == len(builtin.derivs) + 1
+    assert builtin.steps == BUILTIN_STEPS and builtin.derivs == BUILTIN_DERIVS
     for name, plugin in plugins.BUILTIN.items():  # the classes' codes (results.json has them)
         assert builtin.code(plugin) == plugin.params.code, name
-    assert mine.code(plugins.resolve(f"{laws}:PD")) == len(BUILTIN_STEPS)
+    pd = plugins.resolve(f"{laws}:PD")
+    apf_smc = plugins.resolve("apf_smc")
+    assert key_for([pd]) == ((f"{laws}:pd",), ())
+    assert key_for([apf_smc, pd], BUILTIN_DERIVS[:1]) == (
+        ("canflock.control.laws:apf_smc", f"{laws}:pd"), BUILTIN_DERIVS[:1],
+    )  # fmt: skip
+    assert key_for([apf_smc], BUILTIN_DERIVS[1:]) == (BUILTIN_STEPS, BUILTIN_DERIVS)
+    # the tests' union module (loaded first) serves PD alone
+    mine = kernels_for([pd])
+    assert mine.path != builtin.path and mine.path.read_text() == source(mine.steps, mine.derivs)
+    assert mine.steps[mine.code(pd)] == f"{laws}:pd"
 
 
 def test_the_plugins_parameters_are_checked_like_every_table(laws: str) -> None:

@@ -41,7 +41,11 @@ def run_rig(overrides: list[str], seconds: float) -> Rig4:
 
 
 def test_a_plant_plugin_and_a_reference_plugin_run_on_the_nodes(module: str) -> None:
-    overrides = [f"plant.kind={module}:FRICTION", f"reference.kind={module}:CHIRP"]
+    overrides = [
+        f"plant.kind={module}:FRICTION",
+        f"reference.kind={module}:CHIRP",
+        f"controller.kind={module}:PD",
+    ]
     r = run_rig(overrides, 3.0)
     try:
         assert all(m.status == MotorStatus.RUNNING for m in r.motors)
@@ -52,7 +56,7 @@ def test_a_plant_plugin_and_a_reference_plugin_run_on_the_nodes(module: str) -> 
         for i, m in enumerate(r.motors, start=1):
             s = m.samples.as_dict()
             err = np.abs(s["ref_theta"] - s["theta"])[-100:]
-            assert np.nanmax(err) < 0.02  # APF+SMC tracks the chirp on the friction motors
+            assert np.nanmax(err) < 0.02  # the PD law tracks the chirp on the friction motors
             # the node's plant ends where the lockstep run of the same plugins ends
             assert abs(s["theta"][-1] - lock.theta[i, -1]) < 0.02
         assert r.leader.reference_not_finite == 0
