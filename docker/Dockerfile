@@ -35,6 +35,7 @@ COPY nodes/ nodes/
 COPY studies/ studies/
 COPY host/ host/
 COPY cli/ cli/
+COPY api/ api/
 RUN pip install --progress-bar off --no-deps --no-build-isolation . \
     && rm -rf /src/build /src/*.egg-info \
     && rerun analytics disable \
