@@ -16,6 +16,13 @@ from canflock.control.plants import STRICT_DATA, disturbance
 __all__ = ["LOADS", "Load", "LoadSinusoid", "LoadStep", "disturbance"]
 
 
+def _check_ids(motors: tuple[int, ...]) -> None:
+    """Follower ids start at 1 (as a variation component's do)."""
+    for m in motors:
+        if m < 1:
+            raise ParamError("motors", f"follower ids start at 1 (got {m})")
+
+
 def _motor_mask(motors: tuple[int, ...], n: int) -> np.ndarray:
     if not motors:
         return np.ones((n, 1))
@@ -44,6 +51,7 @@ class LoadStep:
     def __post_init__(self) -> None:
         require_nonnegative("time_s", self.time_s)
         require_finite("torque_nm", self.torque_nm)
+        _check_ids(self.motors)
 
     def torque(self, t: np.ndarray, n: int) -> np.ndarray:
         """(n, len(t)) load torque in N m."""
@@ -68,6 +76,7 @@ class LoadSinusoid:
     def __post_init__(self) -> None:
         for key in ("torque_nm", "frequency_rad_s", "phase_rad"):
             require_finite(key, getattr(self, key))
+        _check_ids(self.motors)
 
     def torque(self, t: np.ndarray, n: int) -> np.ndarray:
         """(n, len(t)) load torque in N m."""

@@ -150,13 +150,13 @@ class Scenario:
     def _check_components(self, n: int) -> None:
         for k, comp in enumerate(self.variation.components):
             for m in comp.motors:
-                if m > n:
+                if not 1 <= m <= n:
                     raise ParamError(
                         f"variation.components[{k}].motors", f"follower {m} does not exist (1..{n})"
                     )
         for k, load in enumerate(self.load):
             for m in load.motors:
-                if m > n:
+                if not 1 <= m <= n:
                     raise ParamError(f"load[{k}].motors", f"follower {m} does not exist (1..{n})")
 
     def _check_dead_zone(self, A: np.ndarray) -> None:

@@ -154,3 +154,23 @@ def test_bad_variation_inputs() -> None:
     with pytest.raises(ParamError) as info:
         RandomWalk("a", sigma=-1.0)
     assert info.value.key == "sigma"
+
+
+@pytest.mark.parametrize("motor", [0, -1, 5])
+def test_a_load_or_variation_on_a_follower_that_does_not_exist_is_refused_at_the_check(
+    motor: int,
+) -> None:
+    """Follower ids run 1..n: a load on follower 0 or -1 is refused when it is made (it passed
+    the scenario check before and failed at run time), as a variation component is, and an id
+    past n when the scenario is made."""
+    from canflock.control.errors import ParamError
+    from canflock.control.load import LoadSinusoid, LoadStep
+    from canflock.control.variation import Step
+
+    says = "follower ids start at 1" if motor < 1 else "follower 5 does not exist"
+    with pytest.raises(ParamError, match=says):
+        Scenario(load=(LoadStep(torque_nm=1.0, time_s=0.5, motors=(motor,)),))
+    with pytest.raises(ParamError, match=says):
+        Scenario(load=(LoadSinusoid(torque_nm=1.0, motors=(motor,)),))
+    with pytest.raises(ParamError, match=says):
+        Scenario(variation=Variation(components=(Step("b", 0.5, amplitude=1.0, motors=(motor,)),)))
