@@ -8,7 +8,11 @@ built-in APF + SMC in a plugin's kernel would make it twice as slow to compile).
 
 from __future__ import annotations
 
+import sys
 import textwrap
+from collections.abc import Iterator
+
+import pytest
 
 MODULE = "canflock_test_plugins"
 SOURCE = textwrap.dedent(
@@ -216,3 +220,17 @@ def load_union_kernel() -> None:
     plant = plugins.PLANTS.resolve(f"{MODULE}:FRICTION")
     laws = [plugins.resolve(f"{MODULE}:PD"), plugins.resolve("open_loop")]
     kernels_for(laws, [plant.model(plant.params()), *BUILTIN_DERIVS])
+
+
+def importable(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """For a module-scoped fixture: MODULE written to a fresh folder on sys.path, the union
+    kernel loaded; yields MODULE and takes the folder and the module away afterwards."""
+    folder = tmp_path_factory.mktemp("plugins")
+    (folder / f"{MODULE}.py").write_text(SOURCE)
+    sys.path.insert(0, str(folder))
+    load_union_kernel()
+    try:
+        yield MODULE
+    finally:
+        sys.path.remove(str(folder))
+        sys.modules.pop(MODULE, None)

@@ -25,7 +25,7 @@ from canflock.control.simulate import simulate, simulate_batch, stage_grid
 from canflock.control.variation import Step, Variation
 from canflock.rig import scenario_file
 from canflock.rig.scenario_file import ScenarioFileError
-from tests.plugin_source import MODULE, SOURCE, load_union_kernel
+from tests.plugin_source import importable
 
 #: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
 pytestmark = pytest.mark.xdist_group("plugin-kernels")
@@ -33,15 +33,7 @@ pytestmark = pytest.mark.xdist_group("plugin-kernels")
 
 @pytest.fixture(scope="module")
 def mod(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    folder = tmp_path_factory.mktemp("plants")
-    (folder / f"{MODULE}.py").write_text(SOURCE)
-    sys.path.insert(0, str(folder))
-    load_union_kernel()
-    try:
-        yield MODULE
-    finally:
-        sys.path.remove(str(folder))
-        sys.modules.pop(MODULE, None)
+    yield from importable(tmp_path_factory)
 
 
 def friction(mod: str, *more: str) -> Scenario:

@@ -3,7 +3,6 @@ into the same kernels, and bad ones answered with one sentence."""
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 
 import numpy as np
@@ -16,7 +15,7 @@ from canflock.control.law import Law, check
 from canflock.control.plugins import PluginError
 from canflock.control.simulate import simulate
 from canflock.rig import scenario_file
-from tests.plugin_source import MODULE, SOURCE, load_union_kernel
+from tests.plugin_source import importable
 
 #: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
 pytestmark = pytest.mark.xdist_group("plugin-kernels")
@@ -24,15 +23,7 @@ pytestmark = pytest.mark.xdist_group("plugin-kernels")
 
 @pytest.fixture(scope="module")
 def laws(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    folder = tmp_path_factory.mktemp("plugins")
-    (folder / f"{MODULE}.py").write_text(SOURCE)
-    sys.path.insert(0, str(folder))
-    load_union_kernel()
-    try:
-        yield MODULE
-    finally:
-        sys.path.remove(str(folder))
-        sys.modules.pop(MODULE, None)
+    yield from importable(tmp_path_factory)
 
 
 def scenario_with(kind: str, *more: str) -> object:

@@ -4,7 +4,6 @@ profile that turns NaN is counted by the leader (its last value held) while the 
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 
 import numpy as np
@@ -14,7 +13,7 @@ from canflock.control.simulate import simulate
 from canflock.protocol.ids import EmcyCode, EmcyReason, MotorStatus
 from canflock.rig import scenario_file as sf
 from tests.nodes.test_nodes_lockstep import Rig4
-from tests.plugin_source import MODULE, SOURCE, load_union_kernel
+from tests.plugin_source import importable
 
 #: one worker runs every test of the test plugins: one cold compile of their kernels, then the cache
 pytestmark = pytest.mark.xdist_group("plugin-kernels")
@@ -22,15 +21,7 @@ pytestmark = pytest.mark.xdist_group("plugin-kernels")
 
 @pytest.fixture(scope="module")
 def module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    folder = tmp_path_factory.mktemp("node-plants")
-    (folder / f"{MODULE}.py").write_text(SOURCE)
-    sys.path.insert(0, str(folder))
-    load_union_kernel()
-    try:
-        yield MODULE
-    finally:
-        sys.path.remove(str(folder))
-        sys.modules.pop(MODULE, None)
+    yield from importable(tmp_path_factory)
 
 
 def run_rig(overrides: list[str], seconds: float) -> Rig4:
