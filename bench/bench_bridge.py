@@ -61,12 +61,13 @@ def frame_stream(seconds: float, n: int = 4) -> list[can.Message]:
     tx = E2ESender()
     out = []
     t = 1.7e9
-    start = tx.frame(
-        ids.COMMAND_ID,
-        {"command": int(ids.Command.START), "target": 0, "argument": 0, "argument2": 0},
+    start = (
+        codec()
+        .by_id(ids.NMT_ID)
+        .encode({"command_specifier": int(ids.NmtCommand.START), "node_id": ids.NMT_ALL})
     )
     out.append(
-        can.Message(timestamp=t, arbitration_id=ids.COMMAND_ID, data=start, is_extended_id=False)
+        can.Message(timestamp=t, arbitration_id=ids.NMT_ID, data=start, is_extended_id=False)
     )
 
     def encode(fid: int, values: dict[str, Any]) -> bytes:
@@ -94,7 +95,7 @@ def frame_stream(seconds: float, n: int = 4) -> list[can.Message]:
                 )
         if k % 100 == 0:
             for node in (ids.LEADER_NODE, *range(1, n + 1)):
-                frames.append((ids.heartbeat_id(node), {"nmt_state": 5, "status": 0}))
+                frames.append((ids.heartbeat_id(node), {"nmt_state": 5}))
         for j, (fid, values) in enumerate(frames):
             out.append(
                 can.Message(

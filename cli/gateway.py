@@ -27,7 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument(
         "--to-zenoh", metavar="FILTER",
         help="identifiers forwarded bus -> zenoh: ID, LO-HI or ID/MASK in hex, comma separated "
-        "(e.g. 0x080,0x180-0x18F,0x700/0x780; default all); also the bus's acceptance filter",
+        "(e.g. 0x1C0,0x180-0x18F,0x700/0x780; default all); also the bus's acceptance filter",
     )  # fmt: skip
     p.add_argument(
         "--from-zenoh", metavar="FILTER",

@@ -29,7 +29,7 @@ from canflock.nodes.scheduler import LoopStats, loop_line
 from canflock.nodes.shell import Process, ZenohSession, run_node, ticks
 from canflock.protocol import ids, telemetry
 from canflock.protocol.e2e import Accepted, E2EReceiver
-from canflock.protocol.ids import Command, FrameKind
+from canflock.protocol.ids import FrameKind, NmtCommand
 from canflock.protocol.telemetry import Kind
 from canflock.rig.rig import Rig
 from canflock.sim_bus.timing import frame_bits
@@ -195,7 +195,12 @@ class BridgeNode:
         elif kind == FrameKind.STATE_AUX and node is not None and node <= self.rig.scenario.n:
             self.state.u[node - 1] = v.control_effort
             self.stats.aux(node, v.ref_counter, msg.timestamp)
-        elif kind == FrameKind.COMMAND and v.command == Command.START and self.state.t0 is None:
+        elif (
+            kind == FrameKind.NMT
+            and v.command_specifier == NmtCommand.START
+            and v.node_id == ids.NMT_ALL
+            and self.state.t0 is None
+        ):
             self.state.t0 = msg.timestamp
 
     def drain(self) -> None:

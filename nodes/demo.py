@@ -40,7 +40,7 @@ from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
-from canflock.protocol.ids import Command, MotorStatus, NmtState
+from canflock.protocol.ids import NmtCommand, NmtState
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import bus_time
 
@@ -62,7 +62,6 @@ class Child:
     log: IO[bytes]
     argv: list[str] = field(default_factory=list)
     heartbeat_seen: float | None = None
-    status: int = 0
     exit_code: int | None = None
     expected_exit: bool = False
 
@@ -279,7 +278,7 @@ def run_demo(
         if hooks is not None:
             hooks.started(ctx)
         ran = demo.watch(ctx, hooks)
-        demo.sup.command(Command.STOP)
+        demo.sup.nmt(NmtCommand.STOP)
         if hooks is not None:
             hooks.stopping(ctx)
         return demo.finish(ran, screenshot)
@@ -424,7 +423,7 @@ class Demo:
     # -- running ----------------------------------------------------------------------------
     def start(self) -> RunContext:
         """Send the start command; the context the hooks see."""
-        self.sup.command(Command.START)
+        self.sup.nmt(NmtCommand.START)
         t_start = self.clock.now()
         (self.plan.run / "started").write_text(f"{bus_time(self.sup.bus):.6f}\n")
         p = self.plan
@@ -438,7 +437,7 @@ class Demo:
         duration = self.plan.duration_s
         while self.clock.now() - ctx.t_start < duration and not self.stopped():
             self.listen()
-            self.sup.heartbeat(bus_time(self.sup.bus), NmtState.OPERATIONAL, 0)
+            self.sup.heartbeat(bus_time(self.sup.bus), NmtState.OPERATIONAL)
             if hooks is not None:
                 hooks.tick(ctx)
             if all(c.exit_code is not None for c in self.children):
@@ -453,11 +452,10 @@ class Demo:
         sup = self.sup
         sup.listen(bus_time(sup.bus))
         by_id = {c.node_id: c for c in self.children}
-        for node, (t, _nmt, st) in sup.seen.items():
+        for node, (t, _nmt) in sup.seen.items():
             c = by_id.get(node)
             if c is not None:
                 c.heartbeat_seen = t
-                c.status = st
         for c in self.children:
             if c.exit_code is None and c.proc.poll() is not None:
                 c.exit_code = c.proc.returncode
@@ -465,9 +463,7 @@ class Demo:
     def status_line(self, elapsed: float) -> str:
         children, sup = self.children, self.sup
         dead = [c.name for c in children if c.exit_code is not None and not c.expected_exit]
-        stops = sum(
-            1 for c in children if c.name.startswith("motor") and c.status == MotorStatus.SAFE_STOP
-        )
+        stops = sup.errors([c.node_id for c in children if c.name.startswith("motor")])
         return (
             f"running {elapsed:5.1f}/{self.plan.duration_s:.1f} s | nodes "
             f"{len(children) - len(dead)}/{len(children)} alive"

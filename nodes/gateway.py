@@ -145,7 +145,7 @@ def _range_blocks(lo: int, hi: int) -> list[tuple[int, int]]:
 
 
 def parse_filter(text: str | None) -> IdFilter:
-    """``ID[-ID][/MASK],...`` in hex (``0x080,0x180-0x18F,0x700/0x780``); '' or None: all."""
+    """``ID[-ID][/MASK],...`` in hex (``0x1C0,0x180-0x18F,0x700/0x780``); '' or None: all."""
     if not text:
         return IdFilter()
     masks: list[tuple[int, int]] = []

@@ -3,8 +3,9 @@
 From the start command on, every reference period it sends the Reference frame (E2E counter
 and CRC): for an ``ideal`` leader theta_0 = f(t) and its speed from the scenario's reference
 profile; for a ``motor`` leader (the paper's M0) its own plant, with its own controller
-tracking f(t), and the measured angle and speed. It sends its heartbeat and obeys the
-supervisor's commands (start, stop).
+tracking f(t), and the measured angle and speed. The Reference is the leader's TPDO1
+(0x1C0), sent in NMT operational only. It sends its heartbeat and obeys the NMT master (the
+supervisor: start, stop, pre-operational).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from canflock.nodes.scheduler import LoopStats, loop_line
 from canflock.nodes.shell import run_node, ticks
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
-from canflock.protocol.ids import Command, NmtState
+from canflock.protocol.ids import NmtState
 from canflock.rig.rig import Rig, leader_scenario
 from canflock.rig.scenario_file import load_rig
 from canflock.sim_bus.capabilities import bus_time
@@ -61,18 +62,17 @@ class LeaderNode(NodeBase):
         self._last_ref = (0.0, 0.0)
         self._reference(0.0)
         self.log = SampleLog(LOG_COLUMNS)
-        self.ignored_commands = 0
-        bus.set_filters([{"can_id": ids.COMMAND_ID, "can_mask": 0x7FF, "extended": False}])
+        bus.set_filters([{"can_id": ids.NMT_ID, "can_mask": 0x7FF, "extended": False}])
 
     def step(self, now: float) -> None:
         """One reference period at time ``now``."""
         for msg, result in self.poll(now):
-            if isinstance(result, Accepted) and msg.arbitration_id == ids.COMMAND_ID:
-                self._command(msg, result)
+            if isinstance(result, Accepted) and msg.arbitration_id == ids.NMT_ID:
+                self.handle_nmt(result.value, msg.timestamp, now)
         if self.done:
             return
-        if self.t0 is None:
-            self.heartbeat(now, NmtState.PRE_OPERATIONAL, 0)
+        if self.t0 is None or self.nmt_state != NmtState.OPERATIONAL:
+            self.heartbeat(now)
             return
         j = max(self.j, round((now - self.t0) / self.period_s))  # skipped ticks stay skipped
         t = j * self.period_s
@@ -96,7 +96,7 @@ class LeaderNode(NodeBase):
         self.log.append(t, counter, sent_at, theta, omega, float(xd))
         self.frames += 1
         self.j = j + 1
-        self.heartbeat(now, NmtState.OPERATIONAL, 1)
+        self.heartbeat(now)
 
     def _reference(self, t: float) -> tuple[float, float]:
         """f(t) and its speed; a profile that gives a value that is not finite or raises (a
@@ -116,17 +116,11 @@ class LeaderNode(NodeBase):
         """The shared clock right now (the tick time in lockstep use)."""
         return bus_time(self.bus, fallback)
 
-    def _command(self, msg: can.Message, result: Accepted) -> None:
-        v = result.value
-        if v.target not in (ids.TARGET_ALL, self.node_id):
-            return
-        if v.command == Command.START and self.t0 is None:
-            self.t0 = msg.timestamp
-            self.origin_s = msg.timestamp
-        elif v.command == Command.STOP:
-            self.done = True
-        else:
-            self.ignored_commands += 1
+    def start(self, at: float) -> None:
+        """The first NMT start: the reference's t = 0 is the start frame's time."""
+        if self.t0 is None:
+            self.t0 = at
+            self.origin_s = at
 
     def statistics(self, loop: dict[str, Any] | None) -> dict[str, Any]:
         return {
@@ -135,7 +129,6 @@ class LeaderNode(NodeBase):
             "t0": self.t0,
             "frames_sent": self.frames,
             "periods": self.j,
-            "ignored_commands": self.ignored_commands,
             "reference_not_finite": self.reference_not_finite,
             "frames": self.counters(),
             "loop": loop,

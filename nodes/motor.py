@@ -1,10 +1,10 @@
 """``canflock motor --id N``: one follower motor as its own process.
 
-Each control period the node reads the bus (the leader's reference, commands, and the state of
-the followers its graph couples it to), runs its controller on the latest valid reference,
-publishes its state, and advances its plant (with the scenario's parameter variation) by one
-period. The plant and the control law are the control core's (``PlantRunner``,
-``kernel.law_one``): the lockstep simulator runs exactly the same numerics.
+Each control period the node reads the bus (the leader's reference, the NMT master's
+commands, and the state of the followers its graph couples it to), runs its controller on the
+latest valid reference, publishes its state, and advances its plant (with the scenario's
+parameter variation) by one period. The plant and the control law are the control core's
+(``PlantRunner``, ``kernel.law_one``): the lockstep simulator runs exactly the same numerics.
 
 References stop: the node extrapolates from the last one (angle + speed x age) for at most
 ``network.extrapolate_s``, then brings its motor to a safe stop (u = -stop_gain omega / b) and
@@ -31,7 +31,6 @@ from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import (
     CLAMP_FLAGS,
-    Command,
     EmcyCode,
     EmcyReason,
     MotorStatus,
@@ -110,7 +109,7 @@ class MotorNode(NodeBase):
                 {"can_id": i, "can_mask": 0x7FF, "extended": False}
                 for i in (
                     ids.REFERENCE_ID,
-                    ids.COMMAND_ID,
+                    ids.NMT_ID,
                     *(self._state_of(j) for j in self.neighbours),
                 )
             ]
@@ -128,7 +127,7 @@ class MotorNode(NodeBase):
         if self.done:
             return
         if self.t0 is None:
-            self.heartbeat(now, NmtState.PRE_OPERATIONAL, MotorStatus.WAITING)
+            self.heartbeat(now)
             return
         # the plant keeps real time: periods the node missed (overruns) pass with u held for
         # network.drive_hold_periods, then with u = 0 (the drive's command watchdog)
@@ -171,8 +170,7 @@ class MotorNode(NodeBase):
         self._publish(k, theta, omega, u)
         self._advance(u, k)
         self.period = k + 1
-        nmt = NmtState.OPERATIONAL if self.status != MotorStatus.SAFE_STOP else NmtState.STOPPED
-        self.heartbeat(now, nmt, self.status)
+        self.heartbeat(now)
 
     def _advance(self, u: float, period: int) -> None:
         """The plant over one period, unless it broke (its state turned non-finite)."""
@@ -222,6 +220,8 @@ class MotorNode(NodeBase):
         self.status = status
 
     def _publish(self, k: int, theta: float, omega: float, u: float) -> None:
+        if self.nmt_state != NmtState.OPERATIONAL:  # PDOs only in operational (CiA 301)
+            return
         flags = self._sticky_flags
         if self.status == MotorStatus.EXTRAPOLATING:
             flags |= StateFlags.EXTRAPOLATING
@@ -276,22 +276,24 @@ class MotorNode(NodeBase):
         fid = msg.arbitration_id
         v = result.value
         if fid == ids.REFERENCE_ID:
+            if self.nmt_state != NmtState.OPERATIONAL:  # an RPDO only counts in operational
+                return
             self.ref = Reference(v.angle_rad, v.speed_rad_s, v.counter, msg.timestamp)
             self.rx_log.append(v.counter, msg.timestamp, now)
-        elif fid == ids.COMMAND_ID:
-            if v.target not in (ids.TARGET_ALL, self.node_id):
-                return
-            if v.command == Command.START and self.t0 is None:
-                self.t0 = msg.timestamp
-                self.origin_s = msg.timestamp + self.phase_s
-            elif v.command == Command.STOP:
-                self.done = True
+        elif fid == ids.NMT_ID:
+            self.handle_nmt(v, msg.timestamp, now)
         else:  # a neighbour's state (flocking / coupling)
             kind, node = ids.classify(fid)
             # anything else got in before the acceptance filter was set (SocketCAN queues
             # frames from the moment the socket is bound) or through a bus without filters
             if kind in (ids.FrameKind.STATE, ids.FrameKind.STATE_FD) and node in self.neighbours:
                 self._theta[node], self._omega[node] = v.angle_rad, v.speed_rad_s
+
+    def start(self, at: float) -> None:
+        """The first NMT start: t0 is the start frame's time (every node takes the same)."""
+        if self.t0 is None:
+            self.t0 = at
+            self.origin_s = at + self.phase_s
 
     # --- results -------------------------------------------------------------------------------
     def statistics(self, loop: dict[str, Any] | None) -> dict[str, Any]:

@@ -1,5 +1,9 @@
-"""What every canflock node process shares: its bus, E2E sender and receiver, heartbeat,
-counters, a growing sample log, and the real-time and lockstep drivers.
+"""What every canflock node process shares: its bus, E2E sender and receiver, its CANopen NMT
+state and heartbeat, counters, a growing sample log, and the real-time and lockstep drivers.
+
+Every node is a CANopen NMT slave (CiA 301): its first heartbeat is the boot-up message (one
+byte 0x00), then it beats its NMT state (pre-operational until the NMT master starts it);
+``nmt_command`` tells it which NMT commands are for it.
 
 A node is an object with ``period_s``, ``origin_s`` (the origin of its tick grid, which moves
 to the start command's time when the run starts), ``step(now)`` (one tick at time ``now``)
@@ -23,6 +27,7 @@ from canflock.nodes.scheduler import LoopStats, Scheduler
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import Accepted, E2EReceiver, E2ESender, Rejected
+from canflock.protocol.ids import NmtCommand, NmtState
 
 
 class SampleLog:
@@ -76,6 +81,10 @@ class NodeBase:
         self.receiver = E2EReceiver(self.codec, max_age_s=max_age_s)
         self.heartbeat_s = heartbeat_s
         self._next_heartbeat = -math.inf
+        self.booted = False  # the boot-up message went out (the first heartbeat)
+        self.nmt_state = NmtState.PRE_OPERATIONAL
+        self.ignored_nmt = 0  # NMT commands for this node it does not act on
+        self.error_register = 0  # CiA 301 object 0x1001: what the last EMCY said
         self.sent = 0
         self.send_failures = 0
         self.received = 0
@@ -111,21 +120,73 @@ class NodeBase:
         """E2E-protected frame (counter and CRC added) of payload values by signal name."""
         return self.send(frame_id, self.sender.frame(frame_id, values))
 
-    def heartbeat(self, now: float, nmt: int, status: int) -> None:
-        """Send the heartbeat when it is due."""
+    def heartbeat(self, now: float, nmt: int | None = None) -> None:
+        """Send the heartbeat when it is due: the boot-up message the first time, then the NMT
+        state (``nmt``, default the node's own)."""
         if now >= self._next_heartbeat:
+            state = int(self.nmt_state if nmt is None else nmt)
+            if not self.booted:
+                state, self.booted = int(NmtState.BOOT_UP), True
             hb = ids.heartbeat_id(self.node_id)
-            self.send(
-                hb, self.codec.by_id(hb).encode({"nmt_state": int(nmt), "status": int(status)})
-            )
+            self.send(hb, self.codec.by_id(hb).encode({"nmt_state": state}))
             self._next_heartbeat = now + self.heartbeat_s
 
-    def emcy(self, code: int, reason: int, detail: int = 0, register: int = 0) -> None:
-        """Send an emergency frame."""
+    def beat_now(self, now: float) -> None:
+        """Send the heartbeat at once (an NMT state change), then on its period again."""
+        self._next_heartbeat = -math.inf
+        self.heartbeat(now)
+
+    def nmt_command(self, value: Any) -> NmtCommand | None:
+        """The NMT command of a decoded NMT frame if it is for this node (its id or 0, every
+        node) and one CiA 301 defines; None otherwise (an unknown one is counted)."""
+        if value.node_id not in (ids.NMT_ALL, self.node_id):
+            return None
+        try:
+            return NmtCommand(value.command_specifier)
+        except ValueError:
+            self.ignored_nmt += 1
+            return None
+
+    def handle_nmt(self, value: Any, at: float, now: float) -> None:
+        """CiA 301 NMT module control of a decoded NMT frame received at ``at``: start makes
+        the node operational (the first start also starts the run: ``start(at)``); stop ends
+        the run (a last heartbeat says stopped); pre-operational stops the PDOs until the next
+        start; a reset sends the boot-up message again and waits pre-operational. A state
+        change is beaten at once, but for the start: its heartbeat goes with the node's first
+        tick after it (as the virtual network engine models the rig's traffic)."""
+        command = self.nmt_command(value)
+        if command is None:
+            return
+        if command == NmtCommand.START:
+            self.start(at)
+            self.nmt_state = NmtState.OPERATIONAL
+            self._next_heartbeat = -math.inf
+            return
+        if command == NmtCommand.STOP:
+            self.nmt_state = NmtState.STOPPED
+            self.done = True
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
+            self.nmt_state = NmtState.PRE_OPERATIONAL
+        else:  # reset node / reset communication
+            self.nmt_state, self.booted = NmtState.PRE_OPERATIONAL, False
+        self.beat_now(now)
+
+    def start(self, at: float) -> None:
+        """What the node does on the first NMT start (at: the frame's time); nothing here."""
+
+    def emcy(self, code: int, reason: int, detail: int = 0) -> None:
+        """Send an emergency frame (CiA 301): the error code, the error register (bit 0 generic
+        error with any error, bit 4 communication error with a 0x81xx/0x82xx code; 0 with the
+        error reset 0x0000) and canflock's reason and detail in the manufacturer bytes."""
+        code = int(code)
+        if code == 0:
+            self.error_register = 0
+        else:
+            self.error_register = 0x01 | (0x10 if code & 0xFF00 in (0x8100, 0x8200) else 0)
         eid = ids.emcy_id(self.node_id)
         values = {
-            "error_code": int(code),
-            "error_register": int(register),
+            "error_code": code,
+            "error_register": self.error_register,
             "reason": int(reason),
             "detail": int(detail) & 0xFFFFFFFF,
         }
@@ -155,6 +216,7 @@ class NodeBase:
             "accepted": self.receiver.accepted,
             "lost": self.receiver.lost,
             "rejected": {r.value: n for r, n in self.receiver.rejections.items() if n},
+            "ignored_nmt": self.ignored_nmt,
         }
 
 

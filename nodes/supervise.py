@@ -2,11 +2,12 @@
 nodes run elsewhere (containers, systemd, a shell per motor).
 
 ``supervise`` waits for the heartbeat of the leader and of every follower (and, with
-``--wait-for``, for the zenoh presence of the bridge or the recorder), sends the start command,
-heartbeats while the rig runs, watches every node's heartbeat, and sends the stop command at
-the end (the duration, or SIGINT/SIGTERM). It runs on an injected clock, so a test steps it;
-``run_supervise`` is the process around it. The bus side is ``canflock.nodes.supervisor``'s
-``Supervisor``, the same node as in the demo.
+``--wait-for``, for the zenoh presence of the bridge or the recorder), sends the NMT start
+(CiA 301: the supervisor is the rig's NMT master), heartbeats while the rig runs, consumes every
+node's heartbeat (a node not heard for ``silent_s``, the consumer time, is silent), and sends
+the NMT stop at the end (the duration, or SIGINT/SIGTERM). It runs on an injected clock, so a
+test steps it; ``run_supervise`` is the process around it. The bus side is
+``canflock.nodes.supervisor``'s ``Supervisor``, the same node as in the demo.
 
 Exit codes of ``canflock supervise``: 0 the rig ran and every node kept its heartbeat; 1 a
 node missed the start or went silent (no heartbeat for ``silent_s``) during the run, or the run
@@ -24,7 +25,7 @@ from typing import TYPE_CHECKING
 
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.errors import SetupError
-from canflock.protocol.ids import Command, MotorStatus, NmtState
+from canflock.protocol.ids import NmtCommand, NmtState
 from canflock.sim_bus.capabilities import bus_time
 
 if TYPE_CHECKING:
@@ -89,7 +90,7 @@ class _Watch:
         """Read the bus; the clock's time."""
         self.sup.listen(bus_time(self.sup.bus))
         now = self.clock.now()
-        for node, (t, _nmt, _status) in self.sup.seen.items():
+        for node, (t, _nmt) in self.sup.seen.items():
             if node in self.config.nodes and self._stamp.get(node) != t:
                 self._stamp[node] = t
                 self.last[node] = now
@@ -100,16 +101,13 @@ class _Watch:
         return now
 
     def heartbeat(self, nmt: int) -> None:
-        self.sup.heartbeat(bus_time(self.sup.bus), nmt, 0)
+        self.sup.heartbeat(bus_time(self.sup.bus), nmt)
 
     def missing(self) -> list[str]:
         return [name for node, name in self.config.nodes.items() if node not in self.last]
 
     def safe_stops(self) -> int:
-        seen = self.sup.seen
-        return sum(
-            1 for n in self.config.nodes if n in seen and seen[n][2] == MotorStatus.SAFE_STOP
-        )
+        return self.sup.errors(list(self.config.nodes))
 
 
 def supervise(
@@ -128,7 +126,7 @@ def supervise(
     out = Outcome(silent_s=config.silent_s)
     watch = _Watch(sup, config, clock, say)
     if _wait_for_nodes(watch, stop, ready, out):
-        sup.command(Command.START)
+        sup.nmt(NmtCommand.START)
         out.started = True
         _watch_run(watch, stop, out)
     _stop(watch, out)
@@ -207,7 +205,7 @@ def _watch_run(watch: _Watch, stop: Callable[[], bool], out: Outcome) -> None:
 def _stop(watch: _Watch, out: Outcome) -> None:
     """Send STOP; wait until the nodes' heartbeats end, resending it to those still beating."""
     sup, clock = watch.sup, watch.clock
-    sup.command(Command.STOP)
+    sup.nmt(NmtCommand.STOP)
     t_stop = clock.now()
     quiet_s = 3 * sup.heartbeat_s
     next_resend = t_stop + STOP_RESEND_S
@@ -218,7 +216,7 @@ def _stop(watch: _Watch, out: Outcome) -> None:
             break
         if now >= next_resend:
             for n in beating:
-                sup.command(Command.STOP, n)
+                sup.nmt(NmtCommand.STOP, n)
             next_resend = now + STOP_RESEND_S
         clock.sleep_until(now + POLL_S)
     out.not_stopped = [watch.config.nodes[n] for n in beating]

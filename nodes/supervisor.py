@@ -1,9 +1,12 @@
-"""The supervisor: the rig's own node on the bus (heartbeats, emergencies, commands).
+"""The supervisor: the rig's own node on the bus, its CANopen NMT master and heartbeat consumer.
 
 ``Supervisor`` is the node ``canflock demo`` (``canflock.nodes.demo``) and ``canflock
-supervise`` (``canflock.nodes.supervise``) share: it sends the start and stop commands and its
-heartbeat, and keeps every node's latest heartbeat and every emergency. ``join_bus`` puts it on
-the bus, trying again while the bus is not there yet.
+supervise`` (``canflock.nodes.supervise``) share: it sends the NMT commands (start, stop,
+pre-operational) and its heartbeat, consumes every node's heartbeat (the latest NMT state and
+its time, boot-ups counted; ``canflock.nodes.supervise`` reports a node silent for longer than
+its consumer time) and keeps every emergency, with each node's error state (CiA 301: an EMCY with a
+non-zero error register sets it, the error reset 0x0000 clears it). ``join_bus`` puts it on the
+bus, trying again while the bus is not there yet.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.node import NodeBase
 from canflock.protocol import ids
 from canflock.protocol.e2e import Accepted
+from canflock.protocol.ids import NmtCommand
 from canflock.rig.rig import Rig
 
 JOIN_RETRY_S = 0.05  # a bus that is not there yet is tried again this often
@@ -28,14 +32,23 @@ class Supervisor(NodeBase):
 
     def __init__(self, bus: can.BusABC, rig: Rig) -> None:
         super().__init__("supervisor", ids.SUPERVISOR_NODE, bus, rig.network.heartbeat_ms / 1000)
-        self.seen: dict[int, tuple[float, int, int]] = {}  # node -> (time, nmt, status)
+        self.seen: dict[int, tuple[float, int]] = {}  # node -> (time, NMT state) of its beat
+        self.boot_ups: dict[int, int] = {}  # node -> boot-up messages seen
+        self.in_error: dict[int, bool] = {}  # node -> its last EMCY's error register was set
         self.emergencies: list[dict[str, Any]] = []
         self.writer: can.Listener | None = None
 
-    def command(self, command: int, target: int = ids.TARGET_ALL) -> None:
-        self.send_protected(
-            ids.COMMAND_ID,
-            {"command": int(command), "target": target, "argument": 0, "argument2": 0},
+    def errors(self, nodes: Sequence[int]) -> int:
+        """How many of ``nodes`` are in error (a motor in its safe stop): their last EMCY."""
+        return sum(1 for n in nodes if self.in_error.get(n, False))
+
+    def nmt(self, command: NmtCommand, node: int = ids.NMT_ALL) -> None:
+        """Send an NMT command (CiA 301 module control) to ``node`` (0: every node)."""
+        self.send(
+            ids.NMT_ID,
+            self.codec.by_id(ids.NMT_ID).encode(
+                {"command_specifier": int(command), "node_id": int(node)}
+            ),
         )
 
     def listen(self, now: float) -> None:
@@ -46,14 +59,19 @@ class Supervisor(NodeBase):
                 continue
             kind, node = ids.classify(msg.arbitration_id)
             if kind == ids.FrameKind.HEARTBEAT and node is not None:
-                self.seen[node] = (msg.timestamp, result.value.nmt_state, result.value.status)
+                state = result.value.nmt_state
+                self.seen[node] = (msg.timestamp, state)
+                if state == 0:  # boot-up
+                    self.boot_ups[node] = self.boot_ups.get(node, 0) + 1
             elif kind == ids.FrameKind.EMCY and node is not None:
                 v = result.value
+                self.in_error[node] = v.error_register != 0
                 self.emergencies.append(
                     {
                         "node": node,
                         "time": msg.timestamp,
                         "code": v.error_code,
+                        "register": v.error_register,
                         "reason": v.reason,
                         "detail": v.detail,
                     }

@@ -1,6 +1,6 @@
 """End-to-end protection, in the spirit of AUTOSAR E2E profile 1 (see the DBC's top comment).
 
-Protected messages (Reference, Command, State_n, StateAux_n, StateFD_n) start with ``crc``
+Protected messages (Reference, State_n, StateAux_n, StateFD_n) start with ``crc``
 (byte 0) and ``counter`` (byte 1):
 
 - crc = CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xorout 0xFF, not reflected) over the 16-bit

@@ -3,12 +3,18 @@
 Everything here is written down from the DBC (its comments, VAL_ tables and identifiers);
 tests/protocol/test_ids.py checks it against the DBC, so the two cannot drift apart.
 
-Identifiers follow CANopen conventions where they fit::
+Identifiers are CANopen's (CiA 301 predefined connection set); none is reused for another
+meaning. The motors leave their TPDO1 (0x180 + n) unused: the Reference, the rig's
+time-critical broadcast, then wins arbitration against every motor frame (as it did at 0x080
+before the frame set was CANopen's)::
 
-    0x020        Command (Supervisor)          0x080        Reference (Leader)
-    0x080 + n    Emcy (motors, Leader)         0x180 + n    State_n (TPDO1-like)
-    0x280 + n    StateAux_n (TPDO2-like)       0x380 + n    StateFD_n (TPDO3-like, CAN FD)
-    0x700 + n    Heartbeat (every node)
+    0x000        NMT (the Supervisor is the NMT master)
+    0x080 + n    EMCY (motors, Leader)
+    0x1C0        Reference (the Leader's TPDO1: 0x180 + 0x40; each motor's RPDO1)
+    0x280 + n    State_n (TPDO2)               0x380 + n    StateAux_n (TPDO3)
+    0x480 + n    StateFD_n (TPDO4, CAN FD)
+    0x580 + n    SDO server -> client          0x600 + n    SDO client -> server (motors)
+    0x700 + n    Heartbeat (every node: one byte, its NMT state)
 """
 
 from __future__ import annotations
@@ -25,43 +31,48 @@ SUPERVISOR_NODE = 0x42
 NODES = (*MOTOR_NODES, LEADER_NODE, BRIDGE_NODE, SUPERVISOR_NODE)
 EMCY_NODES = (*MOTOR_NODES, LEADER_NODE)  # the DBC has no Emcy of the Bridge or Supervisor
 
-COMMAND_ID = 0x020
-REFERENCE_ID = 0x080
+NMT_ID = 0x000
 EMCY_BASE = 0x080
-STATE_BASE = 0x180
-AUX_BASE = 0x280
-STATE_FD_BASE = 0x380
+TPDO1_BASE = 0x180
+REFERENCE_ID = TPDO1_BASE + LEADER_NODE  # 0x1C0, the Leader's TPDO1
+STATE_BASE = 0x280  # TPDO2
+AUX_BASE = 0x380  # TPDO3
+STATE_FD_BASE = 0x480  # TPDO4
+SDO_TX_BASE = 0x580  # server -> client (the motor's answers)
+SDO_RX_BASE = 0x600  # client -> server (a master's requests)
 HEARTBEAT_BASE = 0x700
 MAX_STANDARD_ID = 0x7FF
 
-TARGET_ALL = 0  # Command.target: every node
+NMT_ALL = 0  # NMT node_id: every node
 
 
 class FrameKind(enum.Enum):
     """What a frame identifier carries."""
 
-    COMMAND = "command"
+    NMT = "nmt"
     REFERENCE = "reference"
     EMCY = "emcy"
     STATE = "state"
     STATE_AUX = "state_aux"
     STATE_FD = "state_fd"
     HEARTBEAT = "heartbeat"
+    SDO_REQUEST = "sdo_request"
+    SDO_RESPONSE = "sdo_response"
     UNKNOWN = "unknown"
 
 
-class Command(enum.IntEnum):
-    """Command.command (VAL_ table of the DBC)."""
+class NmtCommand(enum.IntEnum):
+    """NMT.command_specifier, CiA 301 module control (VAL_ table of the DBC)."""
 
-    START = 1
-    STOP = 2
-    MODE = 3  # argument: the mode
-    PRESET = 4  # argument: the preset
-    RESET = 5
+    START = 0x01
+    STOP = 0x02
+    ENTER_PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81
+    RESET_COMMUNICATION = 0x82
 
 
 class NmtState(enum.IntEnum):
-    """Heartbeat.nmt_state, CANopen-style (VAL_ table of the DBC)."""
+    """Heartbeat.nmt_state, CiA 301 (VAL_ table of the DBC)."""
 
     BOOT_UP = 0
     STOPPED = 4
@@ -70,7 +81,8 @@ class NmtState(enum.IntEnum):
 
 
 class MotorStatus(enum.IntEnum):
-    """Heartbeat.status of a motor node."""
+    """What a motor does (its samples' status column; on the bus: StateAux.flags, the EMCYs and
+    the CiA 402 statusword)."""
 
     WAITING = 0
     RUNNING = 1
@@ -128,19 +140,19 @@ def _require(kind: str, node: int, allowed: tuple[int, ...] | range, what: str) 
 
 
 def state_id(n: int) -> int:
-    """State_n identifier, 0x180 + n, n a motor 1..16."""
+    """State_n identifier (TPDO2), 0x280 + n, n a motor 1..16."""
     _require("state_id", n, MOTOR_NODES, f"node must be a motor 1..{MAX_MOTORS}")
     return STATE_BASE + n
 
 
 def aux_id(n: int) -> int:
-    """StateAux_n identifier, 0x280 + n, n a motor 1..16."""
+    """StateAux_n identifier (TPDO3), 0x380 + n, n a motor 1..16."""
     _require("aux_id", n, MOTOR_NODES, f"node must be a motor 1..{MAX_MOTORS}")
     return AUX_BASE + n
 
 
 def state_fd_id(n: int) -> int:
-    """StateFD_n identifier (CAN FD), 0x380 + n, n a motor 1..16."""
+    """StateFD_n identifier (TPDO4, CAN FD), 0x480 + n, n a motor 1..16."""
     _require("state_fd_id", n, MOTOR_NODES, f"node must be a motor 1..{MAX_MOTORS}")
     return STATE_FD_BASE + n
 
@@ -167,13 +179,25 @@ def emcy_id(node: int) -> int:
     return EMCY_BASE + node
 
 
+def sdo_rx_id(n: int) -> int:
+    """SDO request identifier (client -> server), 0x600 + n, n a motor 1..16."""
+    _require("sdo_rx_id", n, MOTOR_NODES, f"node must be a motor 1..{MAX_MOTORS}")
+    return SDO_RX_BASE + n
+
+
+def sdo_tx_id(n: int) -> int:
+    """SDO response identifier (server -> client), 0x580 + n, n a motor 1..16."""
+    _require("sdo_tx_id", n, MOTOR_NODES, f"node must be a motor 1..{MAX_MOTORS}")
+    return SDO_TX_BASE + n
+
+
 def classify(arbitration_id: int) -> tuple[FrameKind, int | None]:
-    """(kind, node id) of an 11-bit identifier; the node is None for Reference and Command
-    (they are not per node) and for unknown identifiers."""
+    """(kind, node id) of an 11-bit identifier; the node is None for NMT and the Reference
+    (they are not per motor) and for unknown identifiers."""
     if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
         return FrameKind.UNKNOWN, None
-    if arbitration_id == COMMAND_ID:
-        return FrameKind.COMMAND, None
+    if arbitration_id == NMT_ID:
+        return FrameKind.NMT, None
     if arbitration_id == REFERENCE_ID:
         return FrameKind.REFERENCE, None
     if not 0 <= arbitration_id <= MAX_STANDARD_ID:
@@ -191,6 +215,8 @@ def classify(arbitration_id: int) -> tuple[FrameKind, int | None]:
 
 
 _PER_MOTOR = {
+    SDO_TX_BASE: FrameKind.SDO_RESPONSE,
+    SDO_RX_BASE: FrameKind.SDO_REQUEST,
     STATE_BASE: FrameKind.STATE,
     AUX_BASE: FrameKind.STATE_AUX,
     STATE_FD_BASE: FrameKind.STATE_FD,

@@ -153,7 +153,14 @@ def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
     s = json.loads((out / "summary.json").read_text())
     refs = [f for f in frames if f.arbitration_id == ids.REFERENCE_ID]
     assert len(refs) == s["nodes"]["leader"]["frames_sent"] > 0  # the log has every one
-    assert {f.arbitration_id for f in frames} >= {0x080, 0x181, 0x184, 0x284, 0x740, 0x020}
+    assert {f.arbitration_id for f in frames} >= {0x1C0, 0x281, 0x284, 0x384, 0x740, 0x000}
+    # CiA 301: every node's first heartbeat is its boot-up, one byte 0x00; then one-byte states
+    beats = [f for f in frames if 0x701 <= f.arbitration_id <= 0x77F]
+    first: dict[int, bytes] = {}
+    for f in beats:
+        first.setdefault(f.arbitration_id, bytes(f.data))
+    assert first and set(first.values()) == {b"\x00"}
+    assert {len(f.data) for f in beats} == {1} and {f.data[0] for f in beats} <= {0, 4, 5, 127}
     assert len(frames) == s["bus"]["frames"] - s["bus"]["lost_frames"]
     for name in ("leader", "motor-1", "motor-4"):
         assert (out / "nodes" / f"{name}.json").exists()

@@ -31,7 +31,7 @@ from canflock.nodes.supervisor import Supervisor
 from canflock.protocol import gateway, ids, telemetry
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import e2e_crc
-from canflock.protocol.ids import Command
+from canflock.protocol.ids import NmtCommand
 from canflock.recording import layout
 from canflock.rig import scenario_file as sf
 from canflock.rig.rig import Rig
@@ -195,7 +195,7 @@ def test_recorder_counts_a_bus_time_outside_datetime64_ns_as_malformed(
 
 MESSAGES = {m.frame_id: m for m in codec()}
 TARGET_IDS = sorted(
-    {ids.REFERENCE_ID, ids.COMMAND_ID}
+    {ids.REFERENCE_ID, ids.NMT_ID, ids.sdo_rx_id(1)}
     | {f(n) for n in range(1, N + 2) for f in (ids.state_id, ids.aux_id, ids.state_fd_id)}
     | {ids.heartbeat_id(n) for n in (1, 2, ids.LEADER_NODE)}
     | {ids.emcy_id(1), ids.emcy_id(ids.LEADER_NODE)}
@@ -213,8 +213,8 @@ def rogue_frames(draw: st.DrawFn) -> tuple[int, bytes, int]:
     raws = []
     for s in msg.signals:
         extremes = [s.raw_min, s.raw_max, s.type_min, s.type_max, 0]
-        if s.name == "command":  # STOP would end the run: keep to the harmless commands
-            raws.append(draw(st.sampled_from([0, Command.MODE, Command.PRESET, 9])))
+        if s.name == "command_specifier":  # STOP would end the run: keep to harmless ones
+            raws.append(draw(st.sampled_from([0, NmtCommand.START, 9, 0xFF])))
         else:
             raws.append(
                 draw(st.one_of(st.sampled_from(extremes), st.integers(s.raw_min, s.raw_max)))
@@ -258,7 +258,7 @@ def test_no_frame_makes_a_followers_effort_or_state_non_finite(
     steps = Lockstep([leader, *motors], clock, seg.advance_to)
     try:
         steps.run_until(0.01)
-        sup.command(Command.START)
+        sup.nmt(NmtCommand.START)
         steps.run_until(0.05)
         for burst in bursts:
             for frame_id, raw, dc in burst:
@@ -298,7 +298,7 @@ def test_the_rogue_burst_reaches_the_motors() -> None:
     ref = MESSAGES[ids.REFERENCE_ID]
     try:
         steps.run_until(0.01)
-        sup.command(Command.START)
+        sup.nmt(NmtCommand.START)
         steps.run_until(0.05)
         rx0 = motor.receiver.accepted
         for _ in range(20):

@@ -18,7 +18,7 @@ from canflock.nodes.node import Lockstep
 from canflock.nodes.supervisor import Supervisor
 from canflock.protocol import ids
 from canflock.protocol.e2e import E2ESender
-from canflock.protocol.ids import Command, EmcyReason, MotorStatus
+from canflock.protocol.ids import EmcyReason, MotorStatus, NmtCommand
 from canflock.rig import scenario_file as sf
 from canflock.rig.rig import Rig
 from canflock.sim_bus.virtual_time import VirtualSegment
@@ -41,7 +41,7 @@ class Rig4:
 
     def start(self, at: float = 0.01) -> None:
         self.steps.run_until(at)
-        self.sup.command(Command.START)
+        self.sup.nmt(NmtCommand.START)
 
     def run(self, until: float) -> None:
         self.steps.run_until(until)
@@ -126,7 +126,7 @@ def test_bad_crc_and_replayed_frames_are_rejected_and_counted(rig4: Rig4) -> Non
 def test_stop_command_ends_every_node(rig4: Rig4) -> None:
     rig4.start()
     rig4.run(0.2)
-    rig4.sup.command(Command.STOP)
+    rig4.sup.nmt(NmtCommand.STOP)
     rig4.run(0.25)
     assert rig4.leader.done and all(m.done for m in rig4.motors)
 

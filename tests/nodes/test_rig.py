@@ -25,7 +25,7 @@ def test_defaults_and_the_classic_frame_set() -> None:
     assert rig.reference_hz == 1000.0
     frames = {f.name: f for f in rig.frame_set()}
     assert frames["Reference"].period_s == pytest.approx(1e-3)
-    assert frames["State_4"].arbitration_id == 0x184 and frames["State_4"].data_len == 8
+    assert frames["State_4"].arbitration_id == 0x284 and frames["State_4"].data_len == 8
     assert frames["StateAux_1"].period_s == pytest.approx(10e-3)
     assert frames["Heartbeat_Leader"].arbitration_id == 0x740
     assert len(frames) == 1 + 4 * 3 + 1

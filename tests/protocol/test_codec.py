@@ -177,20 +177,20 @@ def test_clamping_sets_the_flags_bits() -> None:
 
 
 def test_encode_errors_name_the_problem() -> None:
-    msg = codec().by_name("Command")
-    ok = {"crc": 0, "counter": 0, "command": 1, "target": 0, "argument": 0, "argument2": 0}
+    msg = codec().by_name("NMT")
+    ok = {"command_specifier": 1, "node_id": 0}
     assert msg.decode(msg.encode(ok))._asdict() == ok
-    with pytest.raises(EncodeError, match="Command: missing signal argument2"):
-        msg.encode({k: v for k, v in ok.items() if k != "argument2"})
-    with pytest.raises(EncodeError, match="Command: unknown signal"):
-        msg.encode(ok | {"argumnet": 1})
-    with pytest.raises(EncodeError, match=r"Command\.target: 'x' is not a number"):
-        msg.encode(ok | {"target": "x"})
+    with pytest.raises(EncodeError, match="NMT: missing signal node_id"):
+        msg.encode({k: v for k, v in ok.items() if k != "node_id"})
+    with pytest.raises(EncodeError, match="NMT: unknown signal"):
+        msg.encode(ok | {"nodeid": 1})
+    with pytest.raises(EncodeError, match=r"NMT\.node_id: 'x' is not a number"):
+        msg.encode(ok | {"node_id": "x"})
     with pytest.raises(EncodeError, match="mapping"):
         msg.encode([1, 2, 3])  # type: ignore[arg-type]
-    with pytest.raises(EncodeRangeError, match=r"Command\.target: 128 is outside \[0, 127\]"):
-        msg.encode(ok | {"target": 128})
-    assert msg.encode(ok | {"command": 2.4}) == msg.encode(ok | {"command": 2})  # rounds
+    with pytest.raises(EncodeRangeError, match=r"NMT\.node_id: 128 is outside \[0, 127\]"):
+        msg.encode(ok | {"node_id": 128})
+    assert msg.encode(ok | {"command_specifier": 2.4}) == msg.encode(ok | {"command_specifier": 2})
 
 
 def test_decode_errors() -> None:
@@ -209,7 +209,7 @@ def test_lookup_and_metadata() -> None:
     assert c is codec() and database() is database()
     assert len(c) == len(database().messages) == 86
     assert [m.frame_id for m in c] == sorted(m.frame_id for m in database().messages)
-    fd = c.by_id(0x381)
+    fd = c.by_id(0x481)
     assert (fd.name, fd.length, fd.is_fd, fd.protected) == ("StateFD_1", 20, True, True)
     assert fd.signal_names == (
         "crc",

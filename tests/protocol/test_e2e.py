@@ -28,11 +28,11 @@ def _anycrc(frame_id: int, data: bytes) -> int:
 
 def test_protected_messages_are_the_dbcs() -> None:
     names = {m.name.split("_")[0] for m in PROTECTED}
-    assert names == {"Reference", "Command", "State", "StateAux", "StateFD"}
-    assert len(PROTECTED) == 2 + 3 * 16
+    assert names == {"Reference", "State", "StateAux", "StateFD"}
+    assert len(PROTECTED) == 1 + 3 * 16
     assert all(m.signal_names[:2] == ("crc", "counter") for m in PROTECTED)
     unprotected = {m.name.split("_")[0] for m in codec() if not m.protected}
-    assert unprotected == {"Heartbeat", "Emcy"}
+    assert unprotected == {"Heartbeat", "Emcy", "NMT"}
 
 
 def test_crc_is_sae_j1850() -> None:
@@ -78,7 +78,7 @@ def test_sender_frames_carry_counter_and_crc(case: tuple[MessageCodec, Any], n: 
 def test_sender_errors_and_clamping() -> None:
     tx = E2ESender()
     with pytest.raises(UnknownMessageError, match="1793"):
-        tx.frame(heartbeat_id(1), {"nmt_state": 5, "status": 1})
+        tx.frame(heartbeat_id(1), {"nmt_state": 5})
     with pytest.raises(EncodeRangeError, match=r"State_1\.speed_rad_s"):
         tx.frame(state_id(1), {"angle_rad": 0.0, "speed_rad_s": 40.0})
     assert tx.next_counter(state_id(1)) == 0  # no frame, no counter step
@@ -87,8 +87,8 @@ def test_sender_errors_and_clamping() -> None:
     assert codec().by_id(state_id(1)).decode(out.data).speed_rad_s == 32.767
     assert out.data[0] == _anycrc(state_id(1), out.data)
     aux = {"control_effort": 400.0, "ref_counter": 1, "flags": 0, "current_a": 0.0}
-    data = tx.frame(0x281, aux, clamp=True)
-    assert codec().by_id(0x281).decode(data).flags == StateFlags.U_CLAMPED
+    data = tx.frame(0x381, aux, clamp=True)
+    assert codec().by_id(0x381).decode(data).flags == StateFlags.U_CLAMPED
     assert tx.frame_clamped(state_id(1), STATE).clamped == ()
 
 
@@ -170,7 +170,7 @@ def test_each_rejection_reason() -> None:
         ((state_id(2), data, math.nan, 0.0), Reason.NOT_FINITE),
         ((state_id(2), data, 0.0, math.inf), Reason.NOT_FINITE),
         ((state_id(2), bad_speed, 0.0, 0.0), Reason.OUT_OF_RANGE),
-        ((heartbeat_id(1), bytes([200, 1]), 0.0, 0.0), Reason.OUT_OF_RANGE),  # nmt_state > 127
+        ((heartbeat_id(1), bytes([200]), 0.0, 0.0), Reason.OUT_OF_RANGE),  # nmt_state > 127
         ((state_id(2), None, 0.0, 0.0), Reason.MALFORMED),
         ((state_id(2), data, None, 0.0), Reason.MALFORMED),
         (([1], data, 0.0, 0.0), Reason.MALFORMED),
@@ -191,9 +191,9 @@ def test_each_rejection_reason() -> None:
 def test_unprotected_frames_check_length_and_range_only() -> None:
     rx = E2EReceiver()
     for _ in range(2):  # no counter: a repeat is fine, and so is any timestamp
-        got = rx.feed(heartbeat_id(0x40), bytes([5, 1]), math.nan, 0.0)
+        got = rx.feed(heartbeat_id(0x40), bytes([5]), math.nan, 0.0)
         assert isinstance(got, Accepted) and got == (got.value, 0, False)
-        assert got.value._asdict() == {"nmt_state": 5, "status": 1}
+        assert got.value._asdict() == {"nmt_state": 5}
     values = {"error_code": 0x8130, "error_register": 1, "reason": 1, "detail": 7}
     emcy = codec().by_name("Emcy_Motor_4").encode(values)
     got = rx.feed(0x84, emcy, 0.0, 0.0)

@@ -18,7 +18,7 @@ def _expected(name: str) -> tuple[FrameKind, int | None]:
         "Bridge": ids.BRIDGE_NODE,
         "Supervisor": ids.SUPERVISOR_NODE,
     }
-    if name in ("Reference", "Command"):
+    if name in ("Reference", "NMT"):
         return FrameKind[name.upper()], None
     family, _, node = name.partition("_")
     node = node.removeprefix("Motor_")
@@ -39,6 +39,10 @@ def test_classify_every_message_of_the_dbc() -> None:
 
 def test_classify_everything_else_is_unknown() -> None:
     known = {m.frame_id for m in database().messages}
+    for n in ids.MOTOR_NODES:  # the SDO channels: not in the DBC (the EDS describes them)
+        assert ids.classify(ids.sdo_rx_id(n)) == (FrameKind.SDO_REQUEST, n)
+        assert ids.classify(ids.sdo_tx_id(n)) == (FrameKind.SDO_RESPONSE, n)
+        known |= {ids.sdo_rx_id(n), ids.sdo_tx_id(n)}
     for frame_id in range(0x800):
         if frame_id not in known:
             assert ids.classify(frame_id) == (FrameKind.UNKNOWN, None), hex(frame_id)
@@ -47,16 +51,57 @@ def test_classify_everything_else_is_unknown() -> None:
 
 
 def test_id_functions_cover_exactly_the_dbc() -> None:
-    made = {ids.REFERENCE_ID, ids.COMMAND_ID}
+    made = {ids.REFERENCE_ID, ids.NMT_ID}
     for n in ids.MOTOR_NODES:
         made |= {ids.state_id(n), ids.aux_id(n), ids.state_fd_id(n)}
     made |= {ids.heartbeat_id(n) for n in ids.NODES}
     made |= {ids.emcy_id(n) for n in ids.EMCY_NODES}
     assert made == {m.frame_id for m in database().messages}
-    assert (ids.state_id(1), ids.aux_id(16), ids.state_fd_id(3)) == (0x181, 0x290, 0x383)
+    assert (ids.state_id(1), ids.aux_id(16), ids.state_fd_id(3)) == (0x281, 0x390, 0x483)
     assert (ids.heartbeat_id(ids.SUPERVISOR_NODE), ids.emcy_id(ids.LEADER_NODE)) == (0x742, 0xC0)
     assert ids.MAX_MOTORS == 16 and len(ids.MOTOR_NODES) == 16
     assert (ids.LEADER_NODE, ids.BRIDGE_NODE, ids.SUPERVISOR_NODE) == (0x40, 0x41, 0x42)
+    assert (ids.NMT_ID, ids.REFERENCE_ID, ids.sdo_rx_id(3), ids.sdo_tx_id(3)) == (
+        0,
+        0x1C0,
+        0x603,
+        0x583,
+    )
+
+
+def test_no_frame_reuses_a_predefined_canopen_identifier() -> None:
+    """CiA 301: 0x000 is NMT, 0x080 SYNC, 0x081-0x0FF EMCY, 0x100 TIME, 0x181-0x57F PDOs,
+    0x581-0x67F SDO, 0x701-0x77F NMT error control (heartbeat), 0x7E4/0x7E5 LSS; each frame
+    of the DBC sits where its meaning belongs, and the node part of the id is the sender's."""
+    senders = {
+        "Leader": ids.LEADER_NODE,
+        "Bridge": ids.BRIDGE_NODE,
+        "Supervisor": ids.SUPERVISOR_NODE,
+    }
+    senders |= {f"Motor_{n}": n for n in ids.MOTOR_NODES}
+    for msg in database().messages:
+        fid, (sender,) = msg.frame_id, msg.senders
+        if msg.name == "NMT":
+            assert fid == 0 and sender == "Supervisor"
+            continue
+        node = fid & 0x7F
+        assert node == senders[sender], msg.name
+        family = msg.name.split("_")[0]
+        ranges = {
+            "Emcy": (0x081, 0x0FF),
+            "Reference": (0x181, 0x1FF),  # TPDO1
+            "State": (0x281, 0x2FF),  # TPDO2
+            "StateAux": (0x381, 0x3FF),  # TPDO3
+            "StateFD": (0x481, 0x4FF),  # TPDO4
+            "Heartbeat": (0x701, 0x77F),
+        }[family]
+        assert ranges[0] <= fid <= ranges[1], msg.name
+    used = {m.frame_id for m in database().messages}
+    assert not used & {0x080, 0x100, 0x7E4, 0x7E5}
+    assert not any(0x581 <= f <= 0x67F for f in used)  # the SDO channels are the SDO's
+    # the Reference wins arbitration against every motor frame but an EMCY
+    motor = [m.frame_id for m in database().messages if m.senders[0].startswith("Motor_")]
+    assert min(f for f in motor if f >= 0x100) > ids.REFERENCE_ID
 
 
 @pytest.mark.parametrize("fn", [ids.state_id, ids.aux_id, ids.state_fd_id])
@@ -77,9 +122,9 @@ def test_heartbeat_and_emcy_ids_reject_unknown_nodes() -> None:
 
 def test_enums_match_the_value_tables() -> None:
     db = database()
-    command = db.get_message_by_name("Command").get_signal_by_name("command")
+    command = db.get_message_by_name("NMT").get_signal_by_name("command_specifier")
     assert {k: str(v) for k, v in command.choices.items()} == {
-        int(c): c.name.lower() for c in ids.Command
+        int(c): c.name.lower() for c in ids.NmtCommand
     }
     for msg in db.messages:
         if msg.name.startswith("Heartbeat_"):
@@ -96,9 +141,9 @@ def _comment(name: str) -> str:
 
 
 def test_enums_match_the_comments() -> None:
-    heartbeat = _comment("Heartbeat_Motor_1").split("motor:")[1]
-    status = dict(re.findall(r"(\d+) ([a-z ]+?)[,)]", heartbeat))
-    assert status == {str(int(s)): s.name.lower().replace("_", " ") for s in ids.MotorStatus}
+    heartbeat = _comment("Heartbeat_Motor_1").split("the NMT state:")[1].split(".")[0]
+    states = dict(re.findall(r"(\d+) ([a-z-]+)", heartbeat))
+    assert states == {str(int(s)): s.name.lower().replace("_", "-") for s in ids.NmtState}
     emcy = _comment("Emcy_Motor_1")
     for code in ids.EmcyCode:
         assert f"{int(code):#06x}" in emcy
@@ -107,8 +152,16 @@ def test_enums_match_the_comments() -> None:
     assert numbers == [int(r) for r in ids.EmcyReason]
     bits = [int(b) for b in re.findall(r"bit(\d)", _comment("StateAux_1"))]
     assert bits == [int(f).bit_length() - 1 for f in ids.StateFlags]
-    assert "1 start, 2 stop, 3 mode (argument), 4 preset (argument), 5 reset" in _comment("Command")
-    assert "target 0 = every node" in _comment("Command") and ids.TARGET_ALL == 0
+    nmt = _comment("NMT").split("command_specifier ")[1].split(";")[0]
+    commands = dict(re.findall(r"(\d+) ([a-z -]+?)(?:,|$)", nmt))
+    assert {
+        int(k): v.replace(" remote node", "")
+        .replace("enter ", "enter_")
+        .replace(" ", "_")
+        .replace("-", "_")
+        for k, v in commands.items()
+    } == {int(c): c.name.lower() for c in ids.NmtCommand}
+    assert "node_id 0 = every node" in _comment("NMT") and ids.NMT_ALL == 0
 
 
 def test_clamp_flags_name_signals_of_the_flagged_messages() -> None:

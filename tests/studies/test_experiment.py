@@ -213,7 +213,7 @@ def test_structural_errors_name_the_key(tmp_path: Path, text: str, message: str)
             "sweep.toml: axis 1 (followers) key 'motors': the DBC has identifiers for 16 motors",
         ),
         (
-            '[[axis]]\nkind = "interference"\nid = 0x080\nvalues = [0.1]\n',
+            '[[axis]]\nkind = "interference"\nid = 0x1C0\nvalues = [0.1]\n',
             "sweep.toml: axis 1 (interference): frames 'Reference' and 'interference[0]' share",
         ),
         (
@@ -352,7 +352,7 @@ values = [0.0, 0.3]
     quiet, busy = points[0], points[1]
     assert busy.rig.bus.faults.interference[0].share == 0.3
     assert busy.bound.utilization == pytest.approx(quiet.bound.utilization + 0.3)
-    assert busy.bound.reference_s > quiet.bound.reference_s  # it wins arbitration over 0x080
+    assert busy.bound.reference_s > quiet.bound.reference_s  # 0x010 wins over 0x1C0
 
 
 def test_bound_of_set_a() -> None:

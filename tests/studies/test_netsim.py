@@ -26,8 +26,9 @@ from canflock.nodes.node import Lockstep
 from canflock.nodes.summary import _hold
 from canflock.nodes.supervisor import Supervisor
 from canflock.protocol import ids
+from canflock.protocol.codec import codec
 from canflock.protocol.e2e import E2EReceiver, E2ESender
-from canflock.protocol.ids import Command
+from canflock.protocol.ids import NmtCommand
 from canflock.rig import scenario_file as sf
 from canflock.rig.rig import Rig
 from canflock.sim_bus.timing import frame_bits
@@ -57,17 +58,17 @@ class StartedRig:
             MotorNode(rig, i, self.seg.connect(f"motor-{i}"), 0.0) for i in range(1, n + 1)
         ]
         self.sup = Supervisor(self.seg.connect("supervisor"), rig)
-        data = E2ESender().frame(
-            ids.COMMAND_ID,
-            {"command": int(Command.START), "target": 0, "argument": 0, "argument2": 0},
+        data = (
+            codec()
+            .by_id(ids.NMT_ID)
+            .encode({"command_specifier": int(NmtCommand.START), "node_id": ids.NMT_ALL})
         )
         start = can.Message(
-            timestamp=0.0, arbitration_id=ids.COMMAND_ID, data=data, is_extended_id=False
+            timestamp=0.0, arbitration_id=ids.NMT_ID, data=data, is_extended_id=False
         )
-        # what the nodes do with a START frame received at t = 0, before their first tick
-        self.leader._command(start, self.leader.receiver.feed_message(start, 0.0))  # type: ignore[arg-type]
-        for m in self.motors:
-            m._on_frame(start, m.receiver.feed_message(start, 0.0), 0.0)  # type: ignore[arg-type]
+        # what the nodes do with an NMT start received at t = 0, before their first tick
+        for node in (self.leader, *self.motors):
+            node.handle_nmt(node.receiver.feed_message(start, 0.0).value, 0.0, 0.0)  # type: ignore[union-attr]
         self.steps = Lockstep([self.leader, *self.motors], SteppedClock(0.0), self.seg.advance_to)
 
     def close(self) -> None:
