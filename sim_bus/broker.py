@@ -12,7 +12,11 @@ that sends garbage is dropped; one that disappears is removed; everyone else goe
 
 A client may set acceptance filters (``{"op": "filters", ...}``, see ``wire``): like a CAN
 controller's hardware filters, frames that match none of them are skipped when routing (counted
-per client and in ``frames_filtered``) and never reach that client's output.
+per client and in ``frames_filtered``) and never reach that client's output. Error frames pass
+by the error mask of the client's HELLO instead, as on a SocketCAN raw socket; a client that
+did not ask for CAN FD gets no CAN FD frames, and a CAN FD frame it sends is refused (counted
+per client and in ``frames_rejected``; the client stays), as a classic raw socket refuses it.
+The bus log (``on_frame``) gets every frame on the wire, error frames included.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ class ClientConn:
     name: str = "?"
     fd: bool = False
     dropped: int = 0
+    rejected: int = 0  # frames refused (CAN FD from a classic client)
     last_state: tuple[int, int, int, int] = (0, 0, 0, 0)
     filters: tuple[wire.Filter, ...] = ()
     #: memoized filter verdicts by identifier (| EXT_KEY if extended); None: no filters
@@ -95,6 +100,7 @@ class BrokerStats:
     frames_out: int = 0
     frames_dropped_backlog: int = 0
     frames_filtered: int = 0
+    frames_rejected: int = 0
 
 
 class Broker:
@@ -191,6 +197,8 @@ class Broker:
             self.stats.clients_total += 1
 
     def _drop(self, conn: ClientConn, garbage: bool) -> None:
+        if not garbage:
+            self._read_rest(conn)  # frames it sent before it went: they still go out
         fd = conn.sock.fileno()
         if garbage:
             self.stats.clients_dropped_garbage += 1
@@ -226,6 +234,21 @@ class Broker:
                 if conn.index is not None:
                     self._leave(conn.index, keep_queue=True)
 
+    def _read_rest(self, conn: ClientConn) -> None:
+        """Take what a closing client sent and the broker has not read yet (a send to it may
+        fail first: a client that closes with unread input makes its peer's sends fail)."""
+        while conn.index is not None and conn.sock.fileno() >= 0:
+            try:
+                chunk = conn.sock.recv(65536)
+            except OSError:
+                return
+            if not chunk:
+                return
+            try:
+                self._take(conn, chunk)
+            except (wire.WireError, ValueError, TypeError, KeyError, struct.error):
+                return
+
     def _read(self, conn: ClientConn) -> None:
         try:
             chunk = conn.sock.recv(65536)
@@ -238,42 +261,57 @@ class Broker:
             self._drop(conn, garbage=False)
             return
         try:
-            bodies = conn.reader.records(chunk)
-            self.stats.records_in += len(bodies)
-            now = self.clock()
-            enqueue, index = self.model.enqueue, conn.index
-            unpack, hdr = wire.TX_HEADER.unpack_from, wire.TX_HEADER.size
-            for body in bodies:
-                if body[0] == wire.TX and index is not None:  # the hot path, parsed inline
-                    _, ident, flags, n = unpack(body)
-                    data = body[hdr:]
-                    if len(data) != n:
-                        raise wire.WireError("TX length does not match its data")
-                    wire.check_frame(ident, data, flags)
-                    enqueue(
-                        index,
-                        Frame(
-                            ident,
-                            data,
-                            bool(flags & wire.F_EXTENDED),
-                            bool(flags & wire.F_FD),
-                            bool(flags & wire.F_BRS),
-                            bool(flags & wire.F_REMOTE),
-                        ),
-                        now,
-                    )
-                else:
-                    self._handle(conn, *wire.parse(body))
+            self._take(conn, chunk)
         except (wire.WireError, ValueError, TypeError, KeyError, struct.error):
             self._drop(conn, garbage=True)
+
+    def _take(self, conn: ClientConn, chunk: bytes) -> None:
+        """Handle the records in a chunk from a client (WireError if one is malformed)."""
+        bodies = conn.reader.records(chunk)
+        self.stats.records_in += len(bodies)
+        now = self.clock()
+        unpack, hdr = wire.TX_HEADER.unpack_from, wire.TX_HEADER.size
+        for body in bodies:
+            if body[0] == wire.TX and conn.index is not None:  # the hot path, parsed inline
+                _, ident, flags, dlc, n = unpack(body)
+                data = body[hdr:]
+                if len(data) != n:
+                    raise wire.WireError("TX length does not match its data")
+                self._transmit(conn, ident, data, flags, dlc, now)
+            else:
+                self._handle(conn, *wire.parse(body))
+
+    def _transmit(
+        self, conn: ClientConn, ident: int, data: bytes, flags: int, dlc: int, now: float
+    ) -> None:
+        """A client's frame to its model node (WireError if malformed; a CAN FD frame from a
+        classic client is refused and counted, as a classic raw socket refuses it)."""
+        wire.check_frame(ident, data, flags, dlc)
+        assert conn.index is not None
+        if flags & wire.F_FD and not conn.fd:
+            conn.rejected += 1
+            self.stats.frames_rejected += 1
+            return
+        frame = Frame(
+            ident,
+            data,
+            bool(flags & wire.F_EXTENDED),
+            bool(flags & wire.F_FD),
+            bool(flags & wire.F_BRS),
+            bool(flags & wire.F_REMOTE),
+            dlc=dlc,
+            error_state_indicator=bool(flags & wire.F_ESI),
+            is_error=bool(flags & wire.F_ERROR),
+        )
+        self.model.enqueue(conn.index, frame, now)
 
     def _handle(self, conn: ClientConn, kind: int, value: Any) -> None:
         if conn.index is None:
             if kind != wire.HELLO:
                 raise wire.WireError("the first record must be HELLO")
-            name, receive_own, fd = value
+            name, receive_own, fd, err_mask = value
             conn.name, conn.fd = name, fd
-            conn.index = self.model.add_node(name, receive_own)
+            conn.index = self.model.add_node(name, receive_own, fd, err_mask)
             now = self.clock()
             conn.out += wire.welcome(
                 conn.index,
@@ -285,15 +323,7 @@ class Broker:
             return
         if kind == wire.TX:
             f: wire.WireFrame = value
-            frame = Frame(
-                f.arbitration_id,
-                f.data,
-                bool(f.flags & wire.F_EXTENDED),
-                bool(f.flags & wire.F_FD),
-                bool(f.flags & wire.F_BRS),
-                bool(f.flags & wire.F_REMOTE),
-            )
-            self.model.enqueue(conn.index, frame, self.clock())
+            self._transmit(conn, f.arbitration_id, f.data, f.flags, f.dlc, self.clock())
         elif kind == wire.CONTROL:
             if value.get("op") == "filters":  # belongs to this connection, not to the bus
                 reply = self._set_filters(conn, value)
@@ -331,6 +361,7 @@ class Broker:
                         "backlog_bytes": len(c.out),
                         "filters": len(c.filters),
                         "filtered": c.filtered,
+                        "rejected": c.rejected,
                     }
                     for c in self.clients.values()
                 },
@@ -366,17 +397,22 @@ class Broker:
                 | (wire.F_FD if f.is_fd else 0)
                 | (wire.F_BRS if f.bitrate_switch else 0)
                 | (wire.F_REMOTE if f.is_remote else 0)
+                | (wire.F_ESI if f.error_state_indicator else 0)
+                | (wire.F_ERROR if f.is_error else 0)
             )
             start = self.shared_time(tr.start_s)
             n = len(f.data)
+            dlc = f.data_length_code
             key = (f.arbitration_id | EXT_KEY) if f.is_extended else f.arbitration_id
+            filtered = not f.is_error  # error frames pass by the error mask (in the model)
             cache: dict[tuple[float, bool], bytes] = {}
             for receiver, when, own in tr.receivers:
                 conn = by_index.get(receiver)
                 if conn is None:
                     continue
                 verdicts = conn.verdicts
-                if verdicts is not None:  # acceptance filters: skipped before anything is queued
+                # acceptance filters: skipped before anything is queued
+                if verdicts is not None and filtered:
                     ok = verdicts.get(key)
                     if not (conn.accepts(key) if ok is None else ok):
                         conn.filtered += 1
@@ -394,6 +430,7 @@ class Broker:
                         start,
                         f.arbitration_id,
                         flags | (wire.F_OWN if own else 0),
+                        dlc,
                         n,
                         f.sender,
                     )
@@ -423,6 +460,9 @@ class Broker:
             is_fd=f.is_fd,
             bitrate_switch=f.bitrate_switch,
             is_remote_frame=f.is_remote,
+            is_error_frame=f.is_error,
+            error_state_indicator=f.error_state_indicator,
+            dlc=f.data_length_code,
             channel="simbus",
             check=False,
         )

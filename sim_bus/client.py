@@ -17,11 +17,19 @@ included), and ``set_filters`` returns once the broker applies the new ones. Fra
 were already on their way under the old filters are filtered here, as python-can would, so
 ``recv`` never returns a frame the current filters reject. More than ``wire.MAX_FILTERS``
 filters cannot be offloaded: the broker then sends everything and the node filters it.
+
+As on a SocketCAN raw socket: a node's frames go out in the order it sent them (its transmit
+queue is first in, first out), and those it sent before ``shutdown`` still go out after it;
+remote frames keep their DLC; error frames (``is_error_frame``) are sent and received unless
+``ignore_rx_error_frames``, whatever the filters; a node opened with ``fd=False`` gets no
+CAN FD frames and cannot send one. ``bitrate`` and ``data_bitrate`` are the segment's (its
+broker sets them): a node that asks for other rates is refused (``BitrateMismatchError``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import operator
 import os
 import select
@@ -35,7 +43,7 @@ import can
 from can import BusABC, BusState, CanInitializationError, CanOperationError, Message
 
 from canflock.sim_bus import wire
-from canflock.sim_bus.url import simbus_socket_path
+from canflock.sim_bus.url import simbus_run_dir, simbus_socket_path
 
 STATE_NAMES = {0: BusState.ACTIVE, 1: BusState.PASSIVE, 2: BusState.ERROR}
 #: a filter no frame passes (bit 11 of a standard identifier is always 0)
@@ -70,6 +78,17 @@ def broker_filters(filters: can.typechecking.CanFilters | None) -> list[dict[str
     return out if len(out) <= wire.MAX_FILTERS else None
 
 
+class BitrateMismatchError(CanInitializationError):
+    """A node asked for a bit rate other than its segment's (the broker sets the rates)."""
+
+
+def _check_rate(segment: str, what: str, runs: int, asked: int | None) -> None:
+    if asked is not None and int(asked) != runs:
+        raise BitrateMismatchError(
+            f"segment {segment} runs at {runs} bit/s{what}; this node asked for {int(asked)}"
+        )
+
+
 class SimBus(BusABC):
     """A node on a simulated CAN segment (see the module docstring)."""
 
@@ -84,6 +103,9 @@ class SimBus(BusABC):
         connect_timeout: float = 2.0,
         send_timeout: float = 1.0,
         spin_s: float = 100e-6,
+        ignore_rx_error_frames: bool = False,
+        bitrate: int | None = None,
+        data_bitrate: int | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
@@ -92,6 +114,8 @@ class SimBus(BusABC):
         self.channel_info = f"simbus segment {self.channel_name} at {self.path}"
         self.receive_own_messages = receive_own_messages
         self.fd = fd
+        self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+        self.ignore_rx_error_frames = ignore_rx_error_frames
         self.send_timeout = send_timeout
         self.spin_s = spin_s
         self.name = name or f"{os.path.basename(sys.argv[0]) or 'python'}-{os.getpid()}"
@@ -113,9 +137,12 @@ class SimBus(BusABC):
         try:
             self._sock = self._connect(connect_timeout)
             self._open = True
-            self._sock.sendall(wire.hello(self.name, receive_own_messages, fd))
+            err_mask = 0 if ignore_rx_error_frames else wire.ERR_MASK
+            self._sock.sendall(wire.hello(self.name, receive_own_messages, fd, err_mask))
             welcome = self._wait_for(wire.WELCOME, connect_timeout)
             _, _version, self.index, self.offset, _now, self.bitrate, self.data_bitrate = welcome
+            _check_rate(self.channel_name, "", self.bitrate, bitrate)
+            _check_rate(self.channel_name, " in its data phase", self.data_bitrate, data_bitrate)
             self._sock.setblocking(False)
             self._joined = True
             try:
@@ -178,7 +205,7 @@ class SimBus(BusABC):
     def _accept_record(self, kind: int, value: Any) -> None:
         if kind == wire.RX:
             msg = self._message(value)
-            if not self._soft_filter or self._matches_filters(msg):
+            if not self._soft_filter or msg.is_error_frame or self._matches_filters(msg):
                 self._pending.append((value.deliver_s - self.offset, msg))
         elif kind == wire.STATE:
             code, self.tec, self.rec, self.refused = value
@@ -225,36 +252,39 @@ class SimBus(BusABC):
                 self._accept_record(*wire.parse(body))
                 soft = self._soft_filter
                 continue
-            _, deliver, _start, ident, flags, n, _sender = unpack(body)
+            _, deliver, _start, ident, flags, dlc, n, _sender = unpack(body)
             data = body[hdr:]
             if len(data) != n:
                 raise CanOperationError("garbled RX record from the simulated bus")
-            msg = Message(
-                timestamp=deliver,
-                arbitration_id=ident,
-                data=data,
-                is_extended_id=bool(flags & wire.F_EXTENDED),
-                is_fd=bool(flags & wire.F_FD),
-                bitrate_switch=bool(flags & wire.F_BRS),
-                is_remote_frame=bool(flags & wire.F_REMOTE),
-                is_rx=not flags & wire.F_OWN,
-                channel=self.channel_name,
-                check=False,
-            )
-            if soft and not self._matches_filters(msg):
+            msg = self._rx_message(deliver, ident, flags, dlc, data)
+            if soft and not msg.is_error_frame and not self._matches_filters(msg):
                 continue  # routed under filters older than the current ones
             pending.append((deliver - offset, msg))
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self._check_open()
+        if msg.is_fd and not self.fd:  # SocketCAN: a classic raw socket takes no CAN FD frame
+            raise CanOperationError(
+                f"cannot send a CAN FD frame on simbus:{self.channel_name} opened with fd=False",
+                errno.EINVAL,
+            )
+        fd = msg.is_fd
         flags = (
             (wire.F_EXTENDED if msg.is_extended_id else 0)
-            | (wire.F_FD if msg.is_fd else 0)
-            | (wire.F_BRS if msg.bitrate_switch else 0)
+            | (wire.F_FD if fd else 0)
+            | (wire.F_BRS if fd and msg.bitrate_switch else 0)  # classic: dropped, as SocketCAN
+            | (wire.F_ESI if fd and msg.error_state_indicator else 0)
             | (wire.F_REMOTE if msg.is_remote_frame else 0)
+            | (wire.F_ERROR if msg.is_error_frame else 0)
         )
+        remote = msg.is_remote_frame
         try:
-            record = wire.tx(msg.arbitration_id, bytes(msg.data), flags)
+            record = wire.tx(
+                msg.arbitration_id,
+                b"" if remote else bytes(msg.data),
+                flags,
+                msg.dlc if remote else -1,
+            )
         except wire.WireError as exc:
             raise CanOperationError(f"cannot send this frame: {exc}") from exc
         self._send_all(record, self.send_timeout if timeout is None else timeout)
@@ -306,15 +336,21 @@ class SimBus(BusABC):
                 select.select([self._sock], [], [], max(0.0, wake - now))
 
     def _message(self, f: wire.WireFrame) -> Message:
+        return self._rx_message(f.deliver_s, f.arbitration_id, f.flags, f.dlc, f.data)
+
+    def _rx_message(self, deliver: float, ident: int, flags: int, dlc: int, data: bytes) -> Message:
         return Message(
-            timestamp=f.deliver_s,
-            arbitration_id=f.arbitration_id,
-            data=f.data,
-            is_extended_id=bool(f.flags & wire.F_EXTENDED),
-            is_fd=bool(f.flags & wire.F_FD),
-            bitrate_switch=bool(f.flags & wire.F_BRS),
-            is_remote_frame=bool(f.flags & wire.F_REMOTE),
-            is_rx=not f.flags & wire.F_OWN,
+            timestamp=deliver,
+            arbitration_id=ident,
+            data=data,
+            is_extended_id=bool(flags & wire.F_EXTENDED),
+            is_fd=bool(flags & wire.F_FD),
+            bitrate_switch=bool(flags & wire.F_BRS),
+            error_state_indicator=bool(flags & wire.F_ESI),
+            is_remote_frame=bool(flags & wire.F_REMOTE),
+            is_error_frame=bool(flags & wire.F_ERROR),
+            is_rx=not flags & wire.F_OWN,
+            dlc=dlc,
             channel=self.channel_name,
             check=False,
         )
@@ -327,7 +363,7 @@ class SimBus(BusABC):
         if not self._joined:
             return
         self._check_open()
-        keep = [p for p in self._pending if self._matches_filters(p[1])]
+        keep = [p for p in self._pending if p[1].is_error_frame or self._matches_filters(p[1])]
         self._pending.clear()  # what is waiting here passes the new filters, as everything will
         self._pending.extend(keep)
         self._push_filters(wanted, self.send_timeout)
@@ -385,4 +421,26 @@ class SimBus(BusABC):
 
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
-        return []
+        """The segments running now: the sockets in the run directory a broker accepts on."""
+        try:
+            paths = sorted(simbus_run_dir().glob("*.sock"))
+        except OSError:
+            return []
+        return [
+            {"interface": "simbus", "channel": p.name.removesuffix(".sock")}
+            for p in paths
+            if _accepts(p)
+        ]
+
+
+def _accepts(path: os.PathLike[str]) -> bool:
+    """Whether a broker listens on that socket (a leftover of a killed one refuses)."""
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    probe.settimeout(0.5)
+    try:
+        probe.connect(os.fspath(path))
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return True

@@ -7,10 +7,17 @@ deliveries it decided, each with the time the receiver gets the frame.
 
 The model:
 
-- every node has a transmit queue ordered by identifier (then by order of arrival);
+- every node has a first-in first-out transmit queue, as a SocketCAN socket has (its frames
+  leave in the order it sent them, whatever their identifiers);
 - at every bus-idle instant the lowest identifier among the queue heads pending at that
   instant wins arbitration (CAN is non-preemptive: a frame that arrives during a transmission
-  waits for the next idle instant);
+  waits for the next idle instant); a node competes with the head of its queue only, so a
+  high-priority frame queued behind a low-priority one of the same node waits for it;
+- a node's error frame (SocketCAN's ``CAN_ERR_FLAG``, sent by the node's software) is taken
+  at the next bus-idle instant ahead of any arbitration and occupies the bus for an error
+  frame's bits; it reaches the nodes whose error mask shares a bit with its error class (its
+  identifier), and is counted in ``error_frames`` (and ``error_frames_sent``);
+- a node that cannot take CAN FD frames (a classic SocketCAN socket) does not receive them;
 - a frame occupies the bus for its length in bits (``timing.frame_bits``, worst-case, exact or
   no stuffing, with the 3-bit intermission) at the nominal bit rate (and the data bit rate for
   CAN FD with bit-rate switch), and reaches every other node at its end, plus a sampled
@@ -26,9 +33,9 @@ The model:
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 
 from canflock.sim_bus.config import BusConfig, Faults, Interference
@@ -37,6 +44,7 @@ from canflock.sim_bus.timing import exact_classic_bits, fd_phase_bits, frame_bit
 ERROR_FRAME_BITS = 17  # 6 flag + 8 delimiter + 3 intermission (superposed flags overlap)
 BUS_OFF_RECOVERY_BITS = 128 * 11
 ACTIVE, PASSIVE, BUS_OFF = "error_active", "error_passive", "bus_off"
+ERR_MASK = 0x1FFFFFFF  # every error class: a node that takes all error frames
 
 
 @dataclass
@@ -53,6 +61,15 @@ class Frame:
     enqueued_s: float = 0.0
     seq: int = 0
     attempts: int = 0
+    #: the DLC (python-can's ``Message.dlc``): -1 is len(data); a remote frame's own (0..8)
+    dlc: int = -1
+    error_state_indicator: bool = False
+    is_error: bool = False  # an error frame: the identifier is its error class
+
+    @property
+    def data_length_code(self) -> int:
+        """The DLC field: the requested length of a remote frame, else the data's length."""
+        return len(self.data) if self.dlc < 0 else self.dlc
 
 
 @dataclass(frozen=True)
@@ -97,6 +114,7 @@ class NodeStats:
     tx_overflow: int = 0
     flushed_bus_off: int = 0
     bus_off_count: int = 0
+    tx_error_frames: int = 0  # error frames the node sent (not counted in tx_frames)
 
 
 @dataclass
@@ -106,7 +124,9 @@ class Node:
     name: str
     index: int
     receive_own: bool = False
-    queue: list[tuple[int, int, Frame]] = field(default_factory=list)
+    queue: deque[Frame] = field(default_factory=deque)  # first in, first out
+    fd: bool = True  # takes CAN FD frames
+    err_mask: int = ERR_MASK  # error classes it receives (0: no error frames)
     tec: int = 0
     rec: int = 0
     bus_off_until: float | None = None
@@ -130,7 +150,8 @@ class BusStats:
     frames: int = 0
     bits: int = 0
     busy_s: float = 0.0
-    error_frames: int = 0
+    error_frames: int = 0  # on the wire: destroyed attempts (faults) and nodes' own
+    error_frames_sent: int = 0  # of those, sent by a node (not counted in frames)
     lost_frames: int = 0
     max_queueing_s: float = 0.0
     sum_queueing_s: float = 0.0
@@ -180,9 +201,14 @@ class BusModel:
         self.nodes[node.index] = node
         return node
 
-    def add_node(self, name: str, receive_own: bool = False) -> int:
-        """Attach a node; returns its index."""
-        return self._new_node(name, receive_own).index
+    def add_node(
+        self, name: str, receive_own: bool = False, fd: bool = True, err_mask: int = ERR_MASK
+    ) -> int:
+        """Attach a node; returns its index. fd: it takes CAN FD frames; err_mask: the error
+        classes of the error frames it receives (0: none)."""
+        node = self._new_node(name, receive_own)
+        node.fd, node.err_mask = fd, err_mask
+        return node.index
 
     def remove_node(self, index: int) -> None:
         """Detach a node; its pending frames are discarded."""
@@ -198,6 +224,8 @@ class BusModel:
     def frame_bits_of(self, frame: Frame) -> tuple[int, int]:
         """(nominal-rate bits, data-rate bits) of a frame, intermission included."""
         n = len(frame.data)
+        if frame.is_error:
+            return ERROR_FRAME_BITS, 0
         if frame.is_fd:
             if frame.bitrate_switch:
                 return fd_phase_bits(
@@ -226,7 +254,7 @@ class BusModel:
     def _duration(self, frame: Frame) -> tuple[float, int]:
         """(seconds, bits) on the wire; memoized unless stuffing depends on the content."""
         key = (
-            len(frame.data),
+            -1 if frame.is_error else len(frame.data),
             frame.is_extended,
             frame.is_fd,
             frame.bitrate_switch,
@@ -237,7 +265,7 @@ class BusModel:
             return hit
         nominal, fast = self.frame_bits_of(frame)
         value = (nominal / self.config.bitrate + fast / self.config.data_bitrate, nominal + fast)
-        if self.config.stuffing != "exact":
+        if self.config.stuffing != "exact" or frame.is_error:
             self._durations[key] = value
         return value
 
@@ -256,7 +284,7 @@ class BusModel:
             return False
         self._seq += 1
         frame.sender, frame.enqueued_s, frame.seq = index, max(t, self.now_s), self._seq
-        heapq.heappush(node.queue, (frame.arbitration_id, frame.seq, frame))
+        node.queue.append(frame)
         return True
 
     # --- the bus -------------------------------------------------------------------------------
@@ -274,7 +302,7 @@ class BusModel:
                     enqueued_s=nxt,
                     seq=self._seq,
                 )
-                heapq.heappush(node.queue, (f.arbitration_id, f.seq, f))
+                node.queue.append(f)
                 nxt += period
             node.next_s = nxt if nxt < stop else math.inf
 
@@ -337,8 +365,8 @@ class BusModel:
         first = math.inf
         for n in self.nodes.values():
             q = n.queue
-            if q and q[0][2].enqueued_s < first:
-                first = q[0][2].enqueued_s
+            if q and q[0].enqueued_s < first:
+                first = q[0].enqueued_s
         if first == math.inf:
             return None
         return first if first > self.bus_free_s else self.bus_free_s
@@ -378,12 +406,15 @@ class BusModel:
         best: tuple[int, int] | None = None
         for n in self.nodes.values():
             if n.queue:
-                ident, seq, f = n.queue[0]
-                if f.enqueued_s <= instant and (best is None or (ident, seq) < best):
-                    best, winner = (ident, seq), n
+                f = n.queue[0]
+                key = (-1 if f.is_error else f.arbitration_id, f.seq)  # an error frame first
+                if f.enqueued_s <= instant and (best is None or key < best):
+                    best, winner = key, n
         assert winner is not None
-        frame = winner.queue[0][2]
+        frame = winner.queue[0]
         duration, bits = self._duration(frame)
+        if frame.is_error:
+            return self._send_error_frame(winner, frame, instant, duration, bits)
         frame.attempts += 1
         faults = self.faults
         if (
@@ -393,7 +424,7 @@ class BusModel:
         ):
             self._error_frame(winner, instant, duration)
             return None
-        heapq.heappop(winner.queue)
+        winner.queue.popleft()
         end = instant + duration
         self.bus_free_s = end
         st = self.stats
@@ -416,8 +447,9 @@ class BusModel:
             st.lost_frames += 1
         receivers: list[tuple[int, float, bool]] = []
         delay = faults.delay if faults.delay.kind != "none" else None
+        fd = frame.is_fd
         for node in self.nodes.values():
-            if node.external or node.bus_off_until is not None:
+            if node.external or node.bus_off_until is not None or (fd and not node.fd):
                 continue
             own = node is winner
             if own:
@@ -435,6 +467,38 @@ class BusModel:
             node.stats.rx_frames += 1
             receivers.append((node.index, when, own))
         return Transmission(frame, instant, end, lost, receivers)
+
+    def _send_error_frame(
+        self, winner: Node, frame: Frame, instant: float, duration: float, bits: int
+    ) -> Transmission:
+        """A node's own error frame: on the wire for its bits, to every node whose error mask
+        shares a bit with its class (the sender too, if it receives its own messages); no
+        loss, no fault confinement (the node's software sent it, the bus had no error)."""
+        winner.queue.popleft()
+        end = instant + duration
+        self.bus_free_s = end
+        st = self.stats
+        st.bits += bits
+        st.busy_s += duration
+        st.error_frames += 1
+        st.error_frames_sent += 1
+        winner.stats.tx_error_frames += 1
+        error_class = frame.arbitration_id & ERR_MASK
+        receivers: list[tuple[int, float, bool]] = []
+        delay = self.faults.delay if self.faults.delay.kind != "none" else None
+        for node in self.nodes.values():
+            if node.external or node.bus_off_until is not None or not node.err_mask & error_class:
+                continue
+            own = node is winner
+            if own and not node.receive_own:
+                continue
+            when = end if own or delay is None else end + delay.sample(self._rng)
+            if not own:
+                when = max(when, node.last_deliver_s)
+                node.last_deliver_s = when
+            node.stats.rx_frames += 1
+            receivers.append((node.index, when, own))
+        return Transmission(frame, instant, end, False, receivers)
 
     def _error_frame(self, winner: Node, instant: float, duration: float) -> None:
         """The attempt is destroyed after a random part of the frame; an error frame follows."""
@@ -477,6 +541,7 @@ class BusModel:
             "frames": self.stats.frames,
             "bits": self.stats.bits,
             "error_frames": self.stats.error_frames,
+            "error_frames_sent": self.stats.error_frames_sent,
             "lost_frames": self.stats.lost_frames,
             "queueing_s": {
                 "mean": (self.stats.sum_queueing_s / self.stats.frames)

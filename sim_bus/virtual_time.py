@@ -89,13 +89,17 @@ class VirtualTimeBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if not self._open:
             raise CanOperationError("Cannot operate on a closed bus")
+        remote = msg.is_remote_frame
         frame = Frame(
             msg.arbitration_id,
-            bytes(msg.data),
+            b"" if remote else bytes(msg.data),
             msg.is_extended_id,
             msg.is_fd,
-            msg.bitrate_switch,
-            msg.is_remote_frame,
+            msg.is_fd and msg.bitrate_switch,
+            remote,
+            dlc=msg.dlc if remote else -1,
+            error_state_indicator=msg.is_fd and msg.error_state_indicator,
+            is_error=msg.is_error_frame,
         )
         if not self.segment.model.enqueue(self.index, frame, self.segment.now_s):
             raise CanOperationError(f"{self.name}: transmit queue full or bus-off")
@@ -123,7 +127,7 @@ class VirtualTimeBus(BusABC):
             d = self.segment.pop_due(self.index)
             if d is None:
                 return None, True
-            if self._matches(d.frame):
+            if d.frame.is_error or self._matches(d.frame):
                 break
         f = d.frame
         msg = Message(
@@ -133,7 +137,10 @@ class VirtualTimeBus(BusABC):
             is_extended_id=f.is_extended,
             is_fd=f.is_fd,
             bitrate_switch=f.bitrate_switch,
+            error_state_indicator=f.error_state_indicator,
             is_remote_frame=f.is_remote,
+            is_error_frame=f.is_error,
+            dlc=f.data_length_code,
             is_rx=not d.own,
             channel=self.name,
             check=False,

@@ -3,12 +3,14 @@
 Every record is ``u32 length`` (of what follows, little endian) then ``u8 type`` and a body:
 
 =========  ====  =============================================================================
-HELLO      C>B   u8 version, u8 flags (1 receive_own_messages, 2 fd), name (utf-8, <= 64 B)
+HELLO      C>B   u8 version, u8 flags (1 receive_own_messages, 2 fd), u32 error mask,
+                 name (utf-8, <= 64 B)
 WELCOME    B>C   u8 version, u16 node index, f64 clock offset (epoch - monotonic), f64 now,
-                 u32 bitrate, u32 data bitrate
-TX         C>B   u32 arbitration id, u8 flags, u8 length, data
-RX         B>C   f64 delivery time, f64 wire start, u32 arbitration id, u8 flags, u8 length,
-                 u16 sender index, data
+                 u32 bitrate, u32 data bitrate (the segment's rates: a client that asked for
+                 others refuses to join)
+TX         C>B   u32 arbitration id, u8 flags, u8 dlc, u8 length, data
+RX         B>C   f64 delivery time, f64 wire start, u32 arbitration id, u8 flags, u8 dlc,
+                 u8 length, u16 sender index, data
 STATE      B>C   u8 state (0 error active, 1 error passive, 2 bus-off), u8 tec, u8 rec,
                  u32 frames refused so far (transmit queue full or bus-off)
 CONTROL    C>B   JSON object (``{"op": "stats"}``, ``{"op": "faults", ...}``, ...)
@@ -16,9 +18,15 @@ REPLY      B>C   JSON object
 =========  ====  =============================================================================
 
 Frame flags: 1 extended id, 2 CAN FD, 4 bit-rate switch, 8 remote, 16 error state indicator,
-32 own echo (RX only). Times are seconds on the broker's shared clock (monotonic, expressed in
-epoch seconds: ``time.monotonic() + offset``). A malformed record raises ``WireError``; the
-broker drops a client that sends one, and every other client goes on.
+32 own echo (RX only), 64 error frame. The dlc is python-can's ``Message.dlc``: the length of
+the data, except for a remote frame, which carries no data and a DLC of 0..8. Bit-rate switch
+and error state indicator exist in CAN FD frames only; CAN FD has no remote frames. An error
+frame (SocketCAN's ``CAN_ERR_FLAG``) carries its error class as its identifier and at most 8
+bytes; it reaches a node whose error mask (SocketCAN's ``CAN_RAW_ERR_FILTER``, 0: none)
+shares a bit with that class, whatever its acceptance filters. Times are seconds on the
+broker's shared clock (monotonic, expressed in epoch seconds: ``time.monotonic() + offset``).
+A malformed record raises ``WireError``; the broker drops a client that sends one, and every
+other client goes on (a valid CAN FD frame from a client without fd is refused and counted).
 
 Acceptance filters (a CAN controller's hardware filters, python-can's ``set_filters``) are the
 CONTROL request ``{"op": "filters", "filters": [...], "seq": n}``: at most ``MAX_FILTERS``
@@ -40,21 +48,23 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
-VERSION = 1
+VERSION = 2  # 2: the dlc in TX and RX, the error mask in HELLO, error frames
 MAX_RECORD = 4096  # bytes of a record body a client may send (and of every other record)
 MAX_REPLY = 1 << 20  # bytes of a REPLY body: stats grow with the clients (a full rig > 4096)
 MAX_NAME = 64
 MAX_FILTERS = 64
 MAX_ID = 0x1FFFFFFF  # 29-bit identifiers (and the widest filter mask)
+ERR_MASK = 0x1FFFFFFF  # every error class (SocketCAN's CAN_ERR_MASK)
 
 HELLO, WELCOME, TX, RX, STATE, CONTROL, REPLY = range(1, 8)
-F_EXTENDED, F_FD, F_BRS, F_REMOTE, F_ESI, F_OWN = 1, 2, 4, 8, 16, 32
+F_EXTENDED, F_FD, F_BRS, F_REMOTE, F_ESI, F_OWN, F_ERROR = 1, 2, 4, 8, 16, 32, 64
+TX_FLAGS = F_EXTENDED | F_FD | F_BRS | F_REMOTE | F_ESI | F_ERROR  # what a client may set
 
 _LEN = struct.Struct("<I")
-_HELLO = struct.Struct("<BBB")  # type, version, flags
+_HELLO = struct.Struct("<BBBI")  # type, version, flags, error mask
 _WELCOME = struct.Struct("<BBHddII")
-_TX = struct.Struct("<BIBB")
-_RX = struct.Struct("<BddIBBH")
+_TX = struct.Struct("<BIBBB")
+_RX = struct.Struct("<BddIBBBH")
 RX_HEADER = _RX  # for receivers that parse RX records on their hot path
 TX_HEADER = _TX  # for the broker's hot path
 _STATE = struct.Struct("<BBBBI")
@@ -75,6 +85,11 @@ class WireFrame:
     deliver_s: float = 0.0
     start_s: float = 0.0
     sender: int = 0
+    dlc: int = -1  # -1: len(data)
+
+    def __post_init__(self) -> None:
+        if self.dlc < 0:
+            object.__setattr__(self, "dlc", len(self.data))
 
 
 def _record(body: bytes) -> bytes:
@@ -84,32 +99,46 @@ def _record(body: bytes) -> bytes:
 frame_record = _record  # a record from a body packed by the caller (hot paths)
 
 
-def hello(name: str, receive_own: bool, fd: bool) -> bytes:
+def hello(name: str, receive_own: bool, fd: bool, err_mask: int = 0) -> bytes:
     raw = name.encode()
     if not 0 < len(raw) <= MAX_NAME:
         raise WireError(f"client name must be 1..{MAX_NAME} bytes")
-    return _record(_HELLO.pack(HELLO, VERSION, (1 if receive_own else 0) | (2 if fd else 0)) + raw)
+    flags = (1 if receive_own else 0) | (2 if fd else 0)
+    return _record(_HELLO.pack(HELLO, VERSION, flags, err_mask & ERR_MASK) + raw)
 
 
 def welcome(index: int, offset: float, now: float, bitrate: int, data_bitrate: int) -> bytes:
     return _record(_WELCOME.pack(WELCOME, VERSION, index, offset, now, bitrate, data_bitrate))
 
 
-def check_frame(arbitration_id: int, data: bytes, flags: int) -> None:
-    """Raise WireError unless this is a valid CAN or CAN FD frame."""
+def check_frame(arbitration_id: int, data: bytes, flags: int, dlc: int = -1) -> None:
+    """Raise WireError unless this is a valid CAN or CAN FD frame (or error frame) as a
+    client may send it (dlc -1: len(data))."""
     limit = 0x1FFFFFFF if flags & F_EXTENDED else 0x7FF
     if not 0 <= arbitration_id <= limit:
         raise WireError(f"identifier 0x{arbitration_id:X} out of range")
+    if flags & ~TX_FLAGS:
+        raise WireError(f"frame flags 0x{flags:X} out of range")
     if flags & F_FD:
         if len(data) not in VALID_FD_LENGTHS:
             raise WireError(f"{len(data)} is not a CAN FD length")
+        if flags & (F_REMOTE | F_ERROR):
+            raise WireError("CAN FD has no remote or error frames")
     elif len(data) > 8:
         raise WireError(f"classic frame with {len(data)} bytes")
+    elif flags & (F_BRS | F_ESI):
+        raise WireError("bit-rate switch and error state indicator are CAN FD only")
+    if flags & F_REMOTE:
+        if data or flags & F_ERROR or not -1 <= dlc <= 8:
+            raise WireError(f"a remote frame has no data and a DLC of 0..8, not {dlc}")
+    elif dlc not in (-1, len(data)):
+        raise WireError(f"DLC {dlc} of a frame with {len(data)} bytes")
 
 
-def tx(arbitration_id: int, data: bytes, flags: int) -> bytes:
-    check_frame(arbitration_id, data, flags)
-    return _record(_TX.pack(TX, arbitration_id, flags, len(data)) + data)
+def tx(arbitration_id: int, data: bytes, flags: int, dlc: int = -1) -> bytes:
+    check_frame(arbitration_id, data, flags, dlc)
+    n = len(data)
+    return _record(_TX.pack(TX, arbitration_id, flags, n if dlc < 0 else dlc, n) + data)
 
 
 def rx(frame: WireFrame) -> bytes:
@@ -120,6 +149,7 @@ def rx(frame: WireFrame) -> bytes:
             frame.start_s,
             frame.arbitration_id,
             frame.flags,
+            frame.dlc,
             len(frame.data),
             frame.sender,
         )
@@ -222,24 +252,26 @@ def parse(body: bytes) -> tuple[int, Any]:
     kind = body[0]
     try:
         if kind == TX:
-            _, ident, flags, n = _TX.unpack_from(body)
+            _, ident, flags, dlc, n = _TX.unpack_from(body)
             data = body[_TX.size :]
             if len(data) != n:
                 raise WireError("TX length does not match its data")
-            check_frame(ident, data, flags)
-            return kind, WireFrame(ident, data, flags)
+            check_frame(ident, data, flags, dlc)
+            return kind, WireFrame(ident, data, flags, dlc=dlc)
         if kind == RX:
-            _, deliver, start, ident, flags, n, sender = _RX.unpack_from(body)
+            _, deliver, start, ident, flags, dlc, n, sender = _RX.unpack_from(body)
             data = body[_RX.size :]
             if len(data) != n:
                 raise WireError("RX length does not match its data")
-            return kind, WireFrame(ident, data, flags, deliver, start, sender)
+            return kind, WireFrame(ident, data, flags, deliver, start, sender, dlc)
         if kind == HELLO:
-            _, version, flags = _HELLO.unpack_from(body)
+            if len(body) >= 2 and body[1] != VERSION:
+                raise WireError(f"HELLO of protocol version {body[1]}, not {VERSION}")
+            _, _version, flags, err_mask = _HELLO.unpack_from(body)
             name = body[_HELLO.size :].decode()
-            if version != VERSION or not 0 < len(name) <= MAX_NAME:
+            if not 0 < len(name) <= MAX_NAME or err_mask & ~ERR_MASK:
                 raise WireError("bad HELLO")
-            return kind, (name, bool(flags & 1), bool(flags & 2))
+            return kind, (name, bool(flags & 1), bool(flags & 2), err_mask)
         if kind == WELCOME:
             return kind, _WELCOME.unpack_from(body)[1:]
         if kind == STATE:

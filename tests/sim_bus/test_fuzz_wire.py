@@ -18,7 +18,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,15 +29,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from canflock.sim_bus import wire
-from canflock.sim_bus.broker import Broker
 from canflock.sim_bus.client import SimBus
-from canflock.sim_bus.config import BusConfig
 from tests.fuzzing import garbage, mutations
+from tests.sim_bus.brokers import DEADLINE_S, ThreadBroker
 
 # one worker runs this module: its module-scoped fixtures are made once
 pytestmark = pytest.mark.xdist_group("test_fuzz_wire")
 
-DEADLINE_S = 20.0  # generous: a loaded 2-core machine; a hang fails, slowness does not
 CLI = [sys.executable, "-m", "canflock.cli"]
 GOOD_TX, GOOD_RX = "good-sender-0", "good-receiver-0"  # names no fuzzed request will hit
 
@@ -56,19 +53,32 @@ filter_objects = st.fixed_dictionaries(
     optional={"extended": st.booleans()},
 )
 names = st.text(min_size=1, max_size=16).filter(lambda s: 0 < len(s.encode()) <= wire.MAX_NAME)
-frames = st.tuples(
-    st.integers(0, 0x7FF), st.binary(max_size=8), st.sampled_from([0, wire.F_REMOTE])
+#: (identifier, data, flags, dlc) of every kind a client may send: data, remote (a DLC, no
+#: data), error (a class), CAN FD (with bit-rate switch and error state indicator)
+frames = st.one_of(
+    st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8), st.just(0), st.just(-1)),
+    st.tuples(st.integers(0, 0x7FF), st.just(b""), st.just(wire.F_REMOTE), st.integers(0, 8)),
+    st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8), st.just(wire.F_ERROR), st.just(-1)),
+    st.tuples(
+        st.integers(0, wire.MAX_ID),
+        st.sampled_from(sorted(wire.VALID_FD_LENGTHS)).map(bytes),
+        st.sampled_from([wire.F_FD, wire.F_FD | wire.F_BRS | wire.F_ESI]).map(
+            lambda f: f | wire.F_EXTENDED
+        ),
+        st.just(-1),
+    ),
 )
+err_masks = st.sampled_from([0, wire.ERR_MASK, 0x40])
 
 valid_records = st.one_of(
-    st.builds(wire.hello, names, st.booleans(), st.booleans()),
+    st.builds(wire.hello, names, st.booleans(), st.booleans(), err_masks),
     frames.map(lambda f: wire.tx(*f)),
     st.builds(
-        lambda i, d, t, s: wire.rx(wire.WireFrame(i, d, 0, t, t, s)),
-        st.integers(0, 0x7FF),
-        st.binary(max_size=8),
+        lambda f, t, s, own: wire.rx(wire.WireFrame(f[0], f[1], f[2] | own, t, t, s, f[3])),
+        frames,
         st.floats(0, 1e9),
         st.integers(0, 0xFFFF),
+        st.sampled_from([0, wire.F_OWN]),
     ),
     st.builds(
         wire.welcome,
@@ -208,32 +218,6 @@ def test_check_filters_returns_filters_or_raises_wire_error(request: dict[str, A
 # --- a real broker (in a thread: its exceptions are seen) and raw-socket clients ---------------
 
 
-class ThreadBroker:
-    """A Broker serving in a thread; an exception in its loop is kept, not lost."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.broker = Broker(path, BusConfig())
-        self.errors: list[BaseException] = []
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._serve, daemon=True)
-        self.thread.start()
-
-    def _serve(self) -> None:
-        try:
-            self.broker.serve(self._stop.is_set, 0.01)
-        except BaseException as exc:
-            self.errors.append(exc)
-
-    def alive(self) -> bool:
-        return self.thread.is_alive() and not self.errors
-
-    def close(self) -> None:
-        self._stop.set()
-        self.thread.join(DEADLINE_S)
-        self.broker.close()
-
-
 def good_pair(path: Path) -> tuple[SimBus, SimBus]:
     tx = SimBus(channel=str(path), name=GOOD_TX)
     rx = SimBus(channel=str(path), name=GOOD_RX)
@@ -331,12 +315,16 @@ control_bodies = st.one_of(
 def raw_clients(draw: st.DrawFn) -> tuple[str, list[bytes]]:
     """(what the client does, the chunks it sends)."""
     kind = draw(
-        st.sampled_from(["random", "garbage-hello", "huge", "then-garbage", "filters", "control"])
+        st.sampled_from(
+            ["random", "garbage-hello", "huge", "then-garbage", "filters", "control", "frames"]
+        )
     )
     if kind == "random":
         return kind, [draw(st.binary(min_size=1, max_size=200))]
     if kind == "garbage-hello":
-        return kind, [draw(mutations(st.builds(wire.hello, names, st.booleans(), st.booleans())))]
+        return kind, [
+            draw(mutations(st.builds(wire.hello, names, st.booleans(), st.booleans(), err_masks)))
+        ]
     if kind == "huge":
         head = [hello()] if draw(st.booleans()) else []
         length = draw(st.integers(wire.MAX_RECORD + 1, 2**32 - 1))
@@ -344,6 +332,10 @@ def raw_clients(draw: st.DrawFn) -> tuple[str, list[bytes]]:
     if kind == "then-garbage":
         bodies = draw(st.lists(garbage(valid_bodies, max_size=48), min_size=1, max_size=6))
         return kind, [hello(), *(record(b) for b in bodies if b)]
+    if kind == "frames":  # valid frames of every kind, CAN FD ones from a classic client too
+        first = wire.hello("fuzz", draw(st.booleans()), draw(st.booleans()), draw(err_masks))
+        sent = draw(st.lists(frames.map(lambda f: wire.tx(*f)), min_size=1, max_size=6))
+        return kind, [first, *sent]
     if kind == "filters":
         bodies = draw(st.lists(filter_requests, min_size=1, max_size=3))
         return kind, [
@@ -379,7 +371,7 @@ def test_a_fuzzing_client_is_dropped_or_answered_and_the_good_clients_go_on(
     tb, tx, rx = fuzzed_broker
     kind, stream = client
     stats = tb.broker.stats
-    before = (stats.clients_dropped_garbage, stats.clients_gone)
+    before = (stats.clients_dropped_garbage, stats.clients_gone, stats.frames_rejected)
     replies = play(tb.path, stream)
     assert tb.alive(), tb.errors
     garbage_drops = stats.clients_dropped_garbage - before[0]
@@ -387,6 +379,11 @@ def test_a_fuzzing_client_is_dropped_or_answered_and_the_good_clients_go_on(
     assert garbage_drops + gone == 1  # every client that ends is counted, once
     if kind == "huge":  # refused at its length, whatever came before
         assert garbage_drops == 1
+    if kind == "frames":  # valid frames never drop a client; CAN FD ones need an fd client
+        fd_client = bool(stream[0][4 + 2] & 2)
+        fd_frames = sum(1 for r in stream[1:] if r[4 + 5] & wire.F_FD)  # TX flags
+        assert garbage_drops == 0
+        assert stats.frames_rejected - before[2] == (0 if fd_client else fd_frames)
     if kind == "filters":
         requests = [json.loads(c[5:]) for c in stream[1:]]
         bad = 0

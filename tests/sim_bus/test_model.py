@@ -22,13 +22,16 @@ def frame(ident: int, n: int = 8) -> Frame:
 
 
 def test_lowest_identifier_wins_and_frames_are_back_to_back() -> None:
+    """Arbitration between the heads of the nodes' queues; a node's own frames leave in the
+    order it sent them (first in, first out, as a SocketCAN socket's), so a's 0x200 waits
+    behind its 0x300."""
     m = model()
     a, b, rx = m.add_node("a"), m.add_node("b"), m.add_node("rx")
     m.enqueue(a, frame(0x300), 0.0)
     m.enqueue(b, frame(0x100), 0.0)
     m.enqueue(a, frame(0x200), 0.0)
     got = [d for d in m.advance(1.0) if d.receiver == rx]
-    assert [d.frame.arbitration_id for d in got] == [0x100, 0x200, 0x300]
+    assert [d.frame.arbitration_id for d in got] == [0x100, 0x300, 0x200]
     assert [d.deliver_s for d in got] == pytest.approx([T8, 2 * T8, 3 * T8])
     assert m.stats.frames == 3 and m.load() == pytest.approx(3 * T8)
 

@@ -25,13 +25,13 @@ def test_frames_arrive_when_the_clock_reaches_the_end_of_the_wire() -> None:
     seg.advance_to(T8 / 2)
     assert b.recv(0) is None  # first frame still on the wire
     seg.advance_to(T8)
-    first = b.recv(0)
+    first = b.recv(0)  # a node's queue is first in, first out, as a SocketCAN socket's
     assert (
-        first is not None and first.arbitration_id == 0x100 and first.timestamp == pytest.approx(T8)
+        first is not None and first.arbitration_id == 0x200 and first.timestamp == pytest.approx(T8)
     )
     seg.advance_to(10 * T8)
     second = b.recv(0)
-    assert second is not None and second.arbitration_id == 0x200
+    assert second is not None and second.arbitration_id == 0x100
     assert second.timestamp == pytest.approx(2 * T8)
     assert b.recv(0) is None
     a.shutdown()
