@@ -18,6 +18,13 @@ ceil() does not round up on a boundary). The busy period converges when the util
 hep(m) is below 1; a frame whose hep(m) utilization is >= 1 has no bound (R = inf). Frames of
 higher priority than the overload keep their finite bounds, since lower-priority traffic only
 blocks them once.
+
+The simulated segment shows the same: its queueing delay (``BusModel.snapshot()``) stays below
+these bounds while hep(m) < 1, and grows without bound for the frames beyond the overload. The
+8-follower demo at 1 kHz (9 eight-byte frames of 135 bits per ms: 1.2 ms of wire time per ms
+at 1 Mbit/s) is such a set: its heartbeats and lower-priority frames wait for the whole run
+(seen: queueing p99 5.5 s, max 9.9 s in a 10 s run), while its ``load``, averaged over the
+start-up and stop of the rig, read 0.59; ``load_active`` (first frame to last) reads 1.0.
 """
 
 from __future__ import annotations

@@ -28,7 +28,12 @@ The model:
   and recovery after 128 x 11 recessive bits), forced bus-off of a node, and interfering or
   babbling traffic from a node outside the rig;
 - statistics: bus load as can-utils' canbusload computes it (bits on the wire over bit rate),
-  frames, errors, losses, queueing delay (enqueue to start of transmission).
+  over the whole time since start (``load``) and from the first frame to the last
+  (``load_active``), frames, errors, losses, queueing delay (enqueue to start of
+  transmission). Queueing delay is the model's own: a frame offered to a saturated bus
+  (``load_active`` near 1, offered utilization above 1) waits as long as higher-priority
+  frames keep coming, for a whole run if they never stop: fixed-priority arbitration
+  starves the lowest identifiers, as ``analysis`` bounds (R = inf where hep(m) >= 1).
 """
 
 from __future__ import annotations
@@ -155,6 +160,8 @@ class BusStats:
     lost_frames: int = 0
     max_queueing_s: float = 0.0
     sum_queueing_s: float = 0.0
+    first_start_s: float | None = None  # the first frame's start on the wire
+    last_end_s: float | None = None  # the last frame's end
     queueing_samples: list[float] = field(default_factory=list)
 
 
@@ -428,6 +435,9 @@ class BusModel:
         end = instant + duration
         self.bus_free_s = end
         st = self.stats
+        if st.first_start_s is None:
+            st.first_start_s = instant
+        st.last_end_s = end
         st.frames += 1
         st.bits += bits
         st.busy_s += duration
@@ -526,6 +536,17 @@ class BusModel:
         span = self.now_s - start
         return self.stats.busy_s / span if span > 0 else 0.0
 
+    def load_active(self) -> float | None:
+        """Fraction of the time from the first frame's start to the last one's end the bus
+        carried bits (None before a frame): ``load`` counts the time before and after the
+        traffic too (a rig's start-up and stop), so a saturated run can show ``load`` 0.6 and
+        ``load_active`` 1.0, with queueing delays that grow for the whole run."""
+        st = self.stats
+        if st.first_start_s is None or st.last_end_s is None:
+            return None
+        span = st.last_end_s - st.first_start_s
+        return min(1.0, st.busy_s / span) if span > 0 else None
+
     def snapshot(self) -> dict[str, object]:
         """Statistics as plain values (JSON-ready)."""
         qs = sorted(self.stats.queueing_samples)
@@ -538,6 +559,7 @@ class BusModel:
             "elapsed_s": self.now_s - self.start_s,
             "bitrate": self.config.bitrate,
             "load": self.load(),
+            "load_active": self.load_active(),
             "frames": self.stats.frames,
             "bits": self.stats.bits,
             "error_frames": self.stats.error_frames,

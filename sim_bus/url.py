@@ -1,7 +1,8 @@
 """One bus URL everywhere: ``socketcan:<ifname>``, ``virtual:<name>``, ``simbus:<name|path>``.
 
 A URL names a bus and carries its options as a query, e.g.
-``socketcan:vcan0?fd=1&receive_own_messages=yes`` or ``simbus:rig1?bitrate=500000``.
+``socketcan:vcan0?fd=1&receive_own_messages=yes`` or ``simbus:rig1?name=leader`` (a simbus
+``bitrate`` or ``data_bitrate`` must be the segment's own: its broker sets them, others fail).
 ``parse_url`` checks it (``BusUrlError``, one sentence: what is wrong and what to do),
 ``open_bus`` opens it through python-can and turns the usual failures (no SocketCAN in the
 kernel, interface missing or down, no broker behind a simbus name) into

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 
@@ -161,3 +162,38 @@ def test_snapshot_is_plain_data() -> None:
     snap = m.snapshot()
     assert snap["frames"] == 1 and snap["load"] == pytest.approx(T8 / 0.01)
     assert snap["nodes"]["0:a"]["tx_frames"] == 1  # type: ignore[index]
+
+
+def test_a_periodic_sender_on_an_idle_bus_never_queues_a_frame_time() -> None:
+    """Queueing delay is the model's: 1 kHz alone on the bus waits for nothing."""
+    m = model()
+    a, _ = m.add_node("a"), m.add_node("rx")
+    for k in range(200):
+        m.advance(k * 1e-3)
+        m.enqueue(a, frame(0x100), k * 1e-3)
+    m.advance(1.0)
+    q = m.snapshot()["queueing_s"]
+    assert m.stats.frames == 200 and q["max"] < T8  # type: ignore[index]
+    assert m.load_active() == pytest.approx(200 * T8 / (0.199 + T8))
+
+
+def test_a_saturated_bus_starves_the_lowest_identifier_as_the_analysis_says() -> None:
+    """Nine 8-byte frames per ms (the 8-follower demo at 1 kHz) offer 1.2 ms of wire per ms:
+    the lowest-priority stream has no bound and waits as long as the run lasts (what the demo's
+    bus.json showed), the others keep theirs; load_active says the bus was saturated."""
+    from canflock.sim_bus.analysis import FrameSpec, analyze
+
+    ids = [0x080, *range(0x181, 0x189)]
+    bounds = analyze([FrameSpec(f"{i:x}", i, 8, 1e-3) for i in ids], 1_000_000).frames
+    assert [math.isinf(b.R_s) for b in bounds] == [False] * 7 + [True] * 2
+    m = model()
+    nodes = {i: m.add_node(f"{i:x}") for i in ids}
+    for k in range(100):
+        m.advance(k * 1e-3)
+        for i in ids:
+            m.enqueue(nodes[i], frame(i), k * 1e-3)
+    m.advance(0.1)
+    assert m.load_active() == pytest.approx(1.0)
+    assert m.nodes[nodes[0x188]].stats.tx_frames < 10  # starved
+    assert m.stats.max_queueing_s > 0.05  # half the run: it grows with the run
+    assert m.nodes[nodes[0x080]].stats.tx_frames == 100
