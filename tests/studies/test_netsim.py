@@ -253,10 +253,12 @@ def test_j_grows_with_a_fixed_delay() -> None:
 
 def test_a_gap_in_the_references_brings_a_safe_stop_a_constant_delay_does_not() -> None:
     """A babbling node holds the bus 100 ms (> extrapolate_s = 50 ms): every follower stops and
-    resumes. 100 ms of constant delay: the age since receipt never grows, so no safe stop."""
+    resumes (and may stop once more while the leader's queue, first in first out as a SocketCAN
+    socket's, drains the references it queued during the gap). 100 ms of constant delay: the
+    age since receipt never grows, so no safe stop."""
     gap = "bus.faults.interference=[{arbitration_id=0x010,share=1.0,start_s=0.4,stop_s=0.5}]"
     res = run_virtual(sf.load_rig("set-a", ["scenario.duration_s=1.0", gap]))
-    assert res.safe_stops == 4
+    assert 4 <= res.safe_stops <= 8  # 4 followers, once or twice each
     traj = res.trajectory
     assert traj is not None
     stopped = (traj.t > 0.46) & (traj.t < 0.5)
