@@ -7,10 +7,17 @@ deliveries it decided, each with the time the receiver gets the frame.
 
 The model:
 
-- every node has a transmit queue ordered by identifier (then by order of arrival);
+- every node has a first-in first-out transmit queue, as a SocketCAN socket has (its frames
+  leave in the order it sent them, whatever their identifiers);
 - at every bus-idle instant the lowest identifier among the queue heads pending at that
   instant wins arbitration (CAN is non-preemptive: a frame that arrives during a transmission
-  waits for the next idle instant);
+  waits for the next idle instant); a node competes with the head of its queue only, so a
+  high-priority frame queued behind a low-priority one of the same node waits for it;
+- a node's error frame (SocketCAN's ``CAN_ERR_FLAG``, sent by the node's software) is taken
+  at the next bus-idle instant ahead of any arbitration and occupies the bus for an error
+  frame's bits; it reaches the nodes whose error mask shares a bit with its error class (its
+  identifier), and is counted in ``error_frames`` (and ``error_frames_sent``);
+- a node that cannot take CAN FD frames (a classic SocketCAN socket) does not receive them;
 - a frame occupies the bus for its length in bits (``timing.frame_bits``, worst-case, exact or
   no stuffing, with the 3-bit intermission) at the nominal bit rate (and the data bit rate for
   CAN FD with bit-rate switch), and reaches every other node at its end, plus a sampled
@@ -21,14 +28,19 @@ The model:
   and recovery after 128 x 11 recessive bits), forced bus-off of a node, and interfering or
   babbling traffic from a node outside the rig;
 - statistics: bus load as can-utils' canbusload computes it (bits on the wire over bit rate),
-  frames, errors, losses, queueing delay (enqueue to start of transmission).
+  over the whole time since start (``load``) and from the first frame to the last
+  (``load_active``), frames, errors, losses, queueing delay (enqueue to start of
+  transmission). Queueing delay is the model's own: a frame offered to a saturated bus
+  (``load_active`` near 1, offered utilization above 1) waits as long as higher-priority
+  frames keep coming, for a whole run if they never stop: fixed-priority arbitration
+  starves the lowest identifiers, as ``analysis`` bounds (R = inf where hep(m) >= 1).
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 
 from canflock.sim_bus.config import BusConfig, Faults, Interference
@@ -37,6 +49,7 @@ from canflock.sim_bus.timing import exact_classic_bits, fd_phase_bits, frame_bit
 ERROR_FRAME_BITS = 17  # 6 flag + 8 delimiter + 3 intermission (superposed flags overlap)
 BUS_OFF_RECOVERY_BITS = 128 * 11
 ACTIVE, PASSIVE, BUS_OFF = "error_active", "error_passive", "bus_off"
+ERR_MASK = 0x1FFFFFFF  # every error class: a node that takes all error frames
 
 
 @dataclass
@@ -53,6 +66,15 @@ class Frame:
     enqueued_s: float = 0.0
     seq: int = 0
     attempts: int = 0
+    #: the DLC (python-can's ``Message.dlc``): -1 is len(data); a remote frame's own (0..8)
+    dlc: int = -1
+    error_state_indicator: bool = False
+    is_error: bool = False  # an error frame: the identifier is its error class
+
+    @property
+    def data_length_code(self) -> int:
+        """The DLC field: the requested length of a remote frame, else the data's length."""
+        return len(self.data) if self.dlc < 0 else self.dlc
 
 
 @dataclass(frozen=True)
@@ -97,6 +119,7 @@ class NodeStats:
     tx_overflow: int = 0
     flushed_bus_off: int = 0
     bus_off_count: int = 0
+    tx_error_frames: int = 0  # error frames the node sent (not counted in tx_frames)
 
 
 @dataclass
@@ -106,7 +129,9 @@ class Node:
     name: str
     index: int
     receive_own: bool = False
-    queue: list[tuple[int, int, Frame]] = field(default_factory=list)
+    queue: deque[Frame] = field(default_factory=deque)  # first in, first out
+    fd: bool = True  # takes CAN FD frames
+    err_mask: int = ERR_MASK  # error classes it receives (0: no error frames)
     tec: int = 0
     rec: int = 0
     bus_off_until: float | None = None
@@ -130,10 +155,13 @@ class BusStats:
     frames: int = 0
     bits: int = 0
     busy_s: float = 0.0
-    error_frames: int = 0
+    error_frames: int = 0  # on the wire: destroyed attempts (faults) and nodes' own
+    error_frames_sent: int = 0  # of those, sent by a node (not counted in frames)
     lost_frames: int = 0
     max_queueing_s: float = 0.0
     sum_queueing_s: float = 0.0
+    first_start_s: float | None = None  # the first frame's start on the wire
+    last_end_s: float | None = None  # the last frame's end
     queueing_samples: list[float] = field(default_factory=list)
 
 
@@ -180,9 +208,14 @@ class BusModel:
         self.nodes[node.index] = node
         return node
 
-    def add_node(self, name: str, receive_own: bool = False) -> int:
-        """Attach a node; returns its index."""
-        return self._new_node(name, receive_own).index
+    def add_node(
+        self, name: str, receive_own: bool = False, fd: bool = True, err_mask: int = ERR_MASK
+    ) -> int:
+        """Attach a node; returns its index. fd: it takes CAN FD frames; err_mask: the error
+        classes of the error frames it receives (0: none)."""
+        node = self._new_node(name, receive_own)
+        node.fd, node.err_mask = fd, err_mask
+        return node.index
 
     def remove_node(self, index: int) -> None:
         """Detach a node; its pending frames are discarded."""
@@ -198,6 +231,8 @@ class BusModel:
     def frame_bits_of(self, frame: Frame) -> tuple[int, int]:
         """(nominal-rate bits, data-rate bits) of a frame, intermission included."""
         n = len(frame.data)
+        if frame.is_error:
+            return ERROR_FRAME_BITS, 0
         if frame.is_fd:
             if frame.bitrate_switch:
                 return fd_phase_bits(
@@ -226,7 +261,7 @@ class BusModel:
     def _duration(self, frame: Frame) -> tuple[float, int]:
         """(seconds, bits) on the wire; memoized unless stuffing depends on the content."""
         key = (
-            len(frame.data),
+            -1 if frame.is_error else len(frame.data),
             frame.is_extended,
             frame.is_fd,
             frame.bitrate_switch,
@@ -237,7 +272,7 @@ class BusModel:
             return hit
         nominal, fast = self.frame_bits_of(frame)
         value = (nominal / self.config.bitrate + fast / self.config.data_bitrate, nominal + fast)
-        if self.config.stuffing != "exact":
+        if self.config.stuffing != "exact" or frame.is_error:
             self._durations[key] = value
         return value
 
@@ -256,7 +291,7 @@ class BusModel:
             return False
         self._seq += 1
         frame.sender, frame.enqueued_s, frame.seq = index, max(t, self.now_s), self._seq
-        heapq.heappush(node.queue, (frame.arbitration_id, frame.seq, frame))
+        node.queue.append(frame)
         return True
 
     # --- the bus -------------------------------------------------------------------------------
@@ -274,7 +309,7 @@ class BusModel:
                     enqueued_s=nxt,
                     seq=self._seq,
                 )
-                heapq.heappush(node.queue, (f.arbitration_id, f.seq, f))
+                node.queue.append(f)
                 nxt += period
             node.next_s = nxt if nxt < stop else math.inf
 
@@ -337,8 +372,8 @@ class BusModel:
         first = math.inf
         for n in self.nodes.values():
             q = n.queue
-            if q and q[0][2].enqueued_s < first:
-                first = q[0][2].enqueued_s
+            if q and q[0].enqueued_s < first:
+                first = q[0].enqueued_s
         if first == math.inf:
             return None
         return first if first > self.bus_free_s else self.bus_free_s
@@ -378,12 +413,15 @@ class BusModel:
         best: tuple[int, int] | None = None
         for n in self.nodes.values():
             if n.queue:
-                ident, seq, f = n.queue[0]
-                if f.enqueued_s <= instant and (best is None or (ident, seq) < best):
-                    best, winner = (ident, seq), n
+                f = n.queue[0]
+                key = (-1 if f.is_error else f.arbitration_id, f.seq)  # an error frame first
+                if f.enqueued_s <= instant and (best is None or key < best):
+                    best, winner = key, n
         assert winner is not None
-        frame = winner.queue[0][2]
+        frame = winner.queue[0]
         duration, bits = self._duration(frame)
+        if frame.is_error:
+            return self._send_error_frame(winner, frame, instant, duration, bits)
         frame.attempts += 1
         faults = self.faults
         if (
@@ -393,10 +431,13 @@ class BusModel:
         ):
             self._error_frame(winner, instant, duration)
             return None
-        heapq.heappop(winner.queue)
+        winner.queue.popleft()
         end = instant + duration
         self.bus_free_s = end
         st = self.stats
+        if st.first_start_s is None:
+            st.first_start_s = instant
+        st.last_end_s = end
         st.frames += 1
         st.bits += bits
         st.busy_s += duration
@@ -416,8 +457,9 @@ class BusModel:
             st.lost_frames += 1
         receivers: list[tuple[int, float, bool]] = []
         delay = faults.delay if faults.delay.kind != "none" else None
+        fd = frame.is_fd
         for node in self.nodes.values():
-            if node.external or node.bus_off_until is not None:
+            if node.external or node.bus_off_until is not None or (fd and not node.fd):
                 continue
             own = node is winner
             if own:
@@ -435,6 +477,38 @@ class BusModel:
             node.stats.rx_frames += 1
             receivers.append((node.index, when, own))
         return Transmission(frame, instant, end, lost, receivers)
+
+    def _send_error_frame(
+        self, winner: Node, frame: Frame, instant: float, duration: float, bits: int
+    ) -> Transmission:
+        """A node's own error frame: on the wire for its bits, to every node whose error mask
+        shares a bit with its class (the sender too, if it receives its own messages); no
+        loss, no fault confinement (the node's software sent it, the bus had no error)."""
+        winner.queue.popleft()
+        end = instant + duration
+        self.bus_free_s = end
+        st = self.stats
+        st.bits += bits
+        st.busy_s += duration
+        st.error_frames += 1
+        st.error_frames_sent += 1
+        winner.stats.tx_error_frames += 1
+        error_class = frame.arbitration_id & ERR_MASK
+        receivers: list[tuple[int, float, bool]] = []
+        delay = self.faults.delay if self.faults.delay.kind != "none" else None
+        for node in self.nodes.values():
+            if node.external or node.bus_off_until is not None or not node.err_mask & error_class:
+                continue
+            own = node is winner
+            if own and not node.receive_own:
+                continue
+            when = end if own or delay is None else end + delay.sample(self._rng)
+            if not own:
+                when = max(when, node.last_deliver_s)
+                node.last_deliver_s = when
+            node.stats.rx_frames += 1
+            receivers.append((node.index, when, own))
+        return Transmission(frame, instant, end, False, receivers)
 
     def _error_frame(self, winner: Node, instant: float, duration: float) -> None:
         """The attempt is destroyed after a random part of the frame; an error frame follows."""
@@ -462,6 +536,17 @@ class BusModel:
         span = self.now_s - start
         return self.stats.busy_s / span if span > 0 else 0.0
 
+    def load_active(self) -> float | None:
+        """Fraction of the time from the first frame's start to the last one's end the bus
+        carried bits (None before a frame): ``load`` counts the time before and after the
+        traffic too (a rig's start-up and stop), so a saturated run can show ``load`` 0.6 and
+        ``load_active`` 1.0, with queueing delays that grow for the whole run."""
+        st = self.stats
+        if st.first_start_s is None or st.last_end_s is None:
+            return None
+        span = st.last_end_s - st.first_start_s
+        return min(1.0, st.busy_s / span) if span > 0 else None
+
     def snapshot(self) -> dict[str, object]:
         """Statistics as plain values (JSON-ready)."""
         qs = sorted(self.stats.queueing_samples)
@@ -474,9 +559,11 @@ class BusModel:
             "elapsed_s": self.now_s - self.start_s,
             "bitrate": self.config.bitrate,
             "load": self.load(),
+            "load_active": self.load_active(),
             "frames": self.stats.frames,
             "bits": self.stats.bits,
             "error_frames": self.stats.error_frames,
+            "error_frames_sent": self.stats.error_frames_sent,
             "lost_frames": self.stats.lost_frames,
             "queueing_s": {
                 "mean": (self.stats.sum_queueing_s / self.stats.frames)
