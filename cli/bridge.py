@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_scenario_args, add_zenoh_args
+    from canflock.cli.common import BUS_HELP, add_scenario_args, add_zenoh_args
 
     p = sub.add_parser(
         "bridge", help="stream D, E, sync errors and bus statistics over zenoh",
@@ -18,7 +18,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "with the scenario. Stops on SIGINT or SIGTERM.",
     )  # fmt: skip
     add_scenario_args(p)
-    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
+    p.add_argument("--bus", help=f"{BUS_HELP} (default: the scenario's bus.url)")
     p.add_argument("--rate", type=float, default=100.0, help="output rate in Hz (default 100)")
     p.add_argument("--out", type=Path, help="write the bridge's statistics to this folder")
     add_zenoh_args(p)

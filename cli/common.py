@@ -18,6 +18,15 @@ if TYPE_CHECKING:
 #: wrong input from the user: printed as one line, exit code 2 (the processes' SetupError)
 UsageError = SetupError
 
+#: the --bus help of every command: the grammar of canflock.sim_bus.url
+BUS_HELP = (
+    "bus URL <interface>:<channel>[?key=value&...]: socketcan:<ifname>, simbus:<name>, "
+    "virtual:<name> or any python-can interface with its channel and keyword arguments, e.g. "
+    "slcan:/dev/ttyACM0?bitrate=500000, pcan:PCAN_USBBUS1?bitrate=1000000, serial:loop://, "
+    "socketcand:can0?host=127.0.0.1&port=29536; write ? # %% in a channel as %%3F %%23 %%25; "
+    "config=1 also reads python-can's config files and CAN_* variables (off by default)"
+)
+
 
 def add_scenario_args(parser: argparse.ArgumentParser) -> None:
     """The scenario positional argument and --set overrides."""
@@ -76,7 +85,7 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
 def add_node_args(p: argparse.ArgumentParser) -> None:
     """Arguments every CAN node process takes (leader, motor)."""
     add_scenario_args(p)
-    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
+    p.add_argument("--bus", help=f"{BUS_HELP} (default: the scenario's bus.url)")
     p.add_argument("--out", type=Path, help="write statistics and samples to this folder")
     add_presence_args(p)
 
@@ -119,12 +128,13 @@ def _check_parents(path: Path, option: str) -> None:
 
 
 def check_bus_url(url: str, option: str = "--bus") -> None:
-    """UsageError unless ``url`` is a well-formed bus URL (``canflock.sim_bus.url``)."""
-    from canflock.sim_bus.url import BusUrlError, parse_url
+    """UsageError unless ``url`` is a well-formed bus URL of an interface python-can knows
+    (``canflock.sim_bus.url``); nothing is opened."""
+    from canflock.sim_bus.url import BusUnavailableError, BusUrlError, check_interface
 
     try:
-        parse_url(url)
-    except BusUrlError as exc:
+        check_interface(url)
+    except (BusUrlError, BusUnavailableError) as exc:
         raise UsageError(f"{option}: {exc}") from None
 
 

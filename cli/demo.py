@@ -10,6 +10,8 @@ from typing import Any
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from canflock.cli.common import BUS_HELP
+
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
         description="Start the simulated CAN bus (or use --bus socketcan:vcan0), the leader and "
@@ -36,7 +38,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="KEY=VALUE",
         help="override a scenario key (repeatable), e.g. --set controller.k2=30",
     )
-    p.add_argument("--bus", help="use this bus instead of a simulated one (socketcan:vcan0)")
+    p.add_argument(
+        "--bus", help=f"use this bus instead of a simulated one (e.g. socketcan:vcan0): {BUS_HELP}"
+    )
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
     p.add_argument("--motors", type=int, help="scale the rig to N followers")
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")

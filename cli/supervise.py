@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_presence_args, add_scenario_args
+    from canflock.cli.common import BUS_HELP, add_presence_args, add_scenario_args
 
     p = sub.add_parser(
         "supervise", help="start, watch and stop a rig whose nodes run elsewhere",
@@ -27,7 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "node missed the start or went silent during the run, 2 on a bad scenario.",
     )  # fmt: skip
     add_scenario_args(p)
-    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
+    p.add_argument("--bus", help=f"{BUS_HELP} (default: the scenario's bus.url)")
     p.add_argument(
         "--duration",
         type=float,

@@ -191,7 +191,8 @@ class Faults:
 class BusConfig:
     """A bus: its URL, bit timing and (for simbus) the fault model.
 
-    url: the bus, socketcan:<ifname>, virtual:<name> or simbus:<name> (``sim_bus.url``);
+    url: the bus, socketcan:<ifname>, virtual:<name>, simbus:<name> or any python-can
+    interface as <interface>:<channel>[?key=value&...] (``sim_bus.url``);
     bitrate: nominal (arbitration) bit rate in bit/s (classic CAN stops at 1 Mbit/s; higher
     values model a faster segment, e.g. for broker throughput tests); data_bitrate: CAN FD data
     phase;

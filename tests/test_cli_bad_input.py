@@ -29,7 +29,7 @@ def prepare(tmp: Path) -> None:
     (tmp / "folder").mkdir()
     (tmp / "not-toml.toml").write_text("x = [\n")
     (tmp / "latin1.toml").write_bytes(b"\xff\xfe[scenario]\n")
-    (tmp / "bad-url.toml").write_text('extends = "set-a"\n[bus]\nurl = "nope:x"\n')
+    (tmp / "bad-url.toml").write_text('extends = "set-a"\n[bus]\nurl = "nope"\n')
 
 
 def expand(args: Sequence[str], tmp: Path) -> list[str]:

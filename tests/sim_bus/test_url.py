@@ -115,11 +115,21 @@ def test_int_and_float_options_are_typed() -> None:
     ("text", "message"),
     [
         (
-            "foo:x",
-            "unknown bus scheme 'foo' in 'foo:x': use socketcan:<ifname>, virtual:<name> or simbus:<name>",
+            "vcan0",
+            "bus URL 'vcan0' has no interface: use <interface>:<channel>[?key=value&...], "
+            "e.g. socketcan:vcan0",
         ),
-        ("vcan0", "bus URL 'vcan0' has no scheme: use socketcan:<ifname>"),
-        ("", "bus URL '' has no scheme"),
+        ("", "bus URL '' has no interface"),
+        ("1can:x", "invalid interface name '1can'"),
+        ("pe-can:x", "invalid interface name 'pe-can'"),
+        ("slcan:/dev/ttyACM0?bit-rate=1", "invalid option name 'bit-rate'"),
+        ("slcan:/dev/ttyACM0?interface=pcan", "option 'interface' in"),
+        ("pcan:PCAN_USBBUS1?channel=x", "is part of the URL itself"),
+        ("slcan:/dev/ttyACM0?bitrate=fast", "is not a positive integer"),
+        ("slcan:/dev/ttyACM0?fd=maybe", "is not a boolean"),
+        ("slcan:/dev/ttyACM0?x=1&x=2", "option 'x' appears twice"),
+        ("slcan:/dev/tty%0A", "holds control characters"),
+        ("serial://dev/ttyS0", "write the channel right after the colon"),
         ("socketcan:", "bus URL 'socketcan:' has no channel: write socketcan:vcan0"),
         ("simbus:?fd=1", "has no channel: write simbus:rig1"),
         ("socketcan://vcan0", "write the channel right after the colon"),
@@ -291,7 +301,7 @@ def test_open_bus_ignores_python_can_config(monkeypatch: pytest.MonkeyPatch) -> 
 
 def test_bad_url_in_open_bus_is_a_bus_url_error() -> None:
     with pytest.raises(BusUrlError):
-        open_bus("udp:x")
+        open_bus("udp_multicast:x?no-such=1")
 
 
 # --- open_bus: socketcan -------------------------------------------------------------------
@@ -442,7 +452,9 @@ def test_bus_unavailable_from_a_backend_passes_through(monkeypatch: pytest.Monke
 @pytest.mark.parametrize(
     ("scheme", "channel", "options", "message"),
     [
-        ("udp", "x", {}, "unknown bus scheme 'udp'"),
+        ("1udp", "x", {}, "invalid interface name '1udp'"),
+        ("pcan", "x", {"channel": "y"}, "is part of the URL itself"),
+        ("pcan", "x", {"bitrate": "fast"}, "must be of type int"),
         ("simbus", "../x", {}, "invalid simulated bus name"),
         ("socketcan", "vcan0", {"fd": 1}, "option fd=1 for 'socketcan:vcan0' must be of type bool"),
         ("socketcan", "vcan0", {"bitrate": True}, "must be of type int"),
