@@ -20,6 +20,7 @@ from typing import Any
 import can
 import numpy as np
 
+from canflock.nodes.buslog import find_bus_log, log_format, read_frames
 from canflock.protocol.codec import codec
 from canflock.protocol.ids import REFERENCE_ID, MotorStatus
 from canflock.rig.rig import Rig
@@ -128,9 +129,18 @@ def recorder_stats(run: Path) -> dict[str, Any] | None:
 
 
 def read_bus_log(path: Path) -> tuple[int, str | None]:
-    """Frames in a candump log and the first problem (None: every line is a frame)."""
+    """Frames in a bus log and the first problem (None: every line of a candump log is a
+    frame; any other format: it reads to its end)."""
     if not path.exists():
-        return 0, "no bus.log"
+        return 0, f"no {path.name}"
+    if log_format(path) != ".log":
+        n = 0
+        try:
+            for _ in can.LogReader(path):
+                n += 1
+        except Exception as exc:
+            return n, f"frame {n + 1}: {exc or type(exc).__name__}"
+        return n, None
     data = path.read_bytes()
     lines = data.split(b"\n")
     if lines and lines[-1] == b"":
@@ -244,7 +254,7 @@ def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, i
     msg = codec().by_id(REFERENCE_ID)
     counters, ts = [], []
     try:
-        for m in can.CanutilsLogReader(path):
+        for m in read_frames(path):
             if m.arbitration_id == REFERENCE_ID and len(m.data) == msg.length:
                 counters.append(msg.decode(bytes(m.data)).counter)
                 ts.append(m.timestamp)
@@ -381,9 +391,10 @@ def data_lost(
         window = (fault[0], math.inf)  # nothing comes back: everything after is the fault's
     inside, outside, refused = _references_missed([m for m in motors if m.name != f.target], window)
     bus = load_json(run / "bus.json")
-    logged, log_problem = read_bus_log(run / "bus.log")
+    log = find_bus_log(run)
+    logged, log_problem = read_bus_log(log)
     bus_frames = bus["bus"]["frames"] if bus else None
-    wire_in, wire_out = wire_reference_gaps(run / "bus.log", window)
+    wire_in, wire_out = wire_reference_gaps(log, window)
     parts = [f"refs missed: {inside} in the fault, {outside} outside"]
     if outside:
         parts[0] += f" ({refused} refused by the followers as late or bad, counted)"
@@ -470,10 +481,10 @@ def disk_full_checks(run: Path, warnings: list[str]) -> list[str]:
                 [z[k] for k in z.files]
         except Exception:
             out.append(f"{p.relative_to(run)} does not read back")
-    if (run / "bus.log").exists():
-        _, problem = read_bus_log(run / "bus.log")
+    if (log := find_bus_log(run)).exists():
+        _, problem = read_bus_log(log)
         if problem:
-            out.append(f"bus.log: {problem}")
+            out.append(f"{log.name}: {problem}")
     if (run / "demo.rrd").exists():
         bad = check_rrd(run / "demo.rrd", complete=False)
         if bad:

@@ -17,7 +17,7 @@ import can
 import numpy as np
 import pytest
 
-from canflock.nodes import runfolder
+from canflock.nodes import buslog, runfolder
 from canflock.nodes.buslog import BusLog
 from canflock.nodes.runfolder import save_outputs
 from canflock.studies.faults.campaign import LOSS_PERIODS, Fault, Step, Watch, campaign, select
@@ -48,28 +48,23 @@ def test_bus_log_flushes_whole_lines_on_its_clock(tmp_path: Path) -> None:
 
 
 def test_bus_log_on_a_full_disk_keeps_whole_lines_and_counts_the_rest(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     t = [0.0]
     log = BusLog(tmp_path / "bus.log", "simbus", flush_s=0.05, clock=lambda: t[0])
     for i in range(40):  # flushed every 5 frames
         t[0] = i * 0.01
         log.on_message_received(frame(i))
-    real_flush = log._fh.flush
-    calls = []
 
-    def full() -> None:
-        calls.append(1)
-        if len(calls) == 1:  # the buffer reaches the disk, and half a line more
-            real_flush()
-            with (tmp_path / "bus.log").open("ab") as fh:
-                fh.write(b"(1.0) simbus 1")
+    def full(fd: int, data: bytes) -> None:
+        os.write(fd, data[:10])  # half a line reaches the disk
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    log._fh.flush = full
+    monkeypatch.setattr(buslog, "_write_all", full)
     for i in range(40, 100):
         t[0] = i * 0.01
         log.on_message_received(frame(i))  # never raises
+    monkeypatch.undo()
     log.stop()
     n, problem = read_bus_log(tmp_path / "bus.log")
     assert problem is None  # truncated back to the last whole line
