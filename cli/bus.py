@@ -41,7 +41,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument("--error-rate", type=float, help="probability of an error frame per attempt")
     serve.add_argument("--delay-us", type=float, help="fixed added delivery delay in microseconds")
     serve.add_argument("--seed", type=int, help="seed of the fault model")
-    serve.add_argument("--log", type=Path, help="write every frame to this candump (.log) file")
+    from canflock.nodes.buslog import SUFFIX_HELP
+
+    serve.add_argument("--log", type=Path, help=f"write every frame to this bus log; {SUFFIX_HELP}")
     serve.add_argument("--stats-out", type=Path, help="write the final statistics (JSON) here")
     serve.add_argument("--duration", type=float, help="stop after this many seconds")
     serve.add_argument("--quiet", action="store_true", help="no status output")
@@ -108,7 +110,7 @@ def _apply_options(args: argparse.Namespace) -> Any:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from canflock.cli.common import UsageError, check_output_file, fail_usage
+    from canflock.cli.common import UsageError, check_bus_log, check_output_file, fail_usage
     from canflock.nodes.broker import BrokerConfig, serve
     from canflock.sim_bus.url import BusUrlError, simbus_socket_path
 
@@ -117,9 +119,10 @@ def _serve(args: argparse.Namespace) -> int:
             raise UsageError(f"--duration: must be > 0 (got {args.duration})")
         if args.delay_us is not None and not args.delay_us >= 0:
             raise UsageError(f"--delay-us: must be >= 0 (got {args.delay_us})")
-        for option, path in (("--log", args.log), ("--stats-out", args.stats_out)):
-            if path is not None:
-                check_output_file(path, option)
+        if args.log is not None:
+            check_bus_log(args.log)
+        if args.stats_out is not None:
+            check_output_file(args.stats_out, "--stats-out")
         cfg = BrokerConfig(
             args.name, simbus_socket_path(args.name), _bus_config(args), args.log,
             args.stats_out, args.duration, args.quiet,

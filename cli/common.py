@@ -127,6 +127,18 @@ def _check_parents(path: Path, option: str) -> None:
         raise UsageError(f"{option} {path}: cannot be created: {parent} is a file, not a folder")
 
 
+def check_bus_log(path: Path, option: str = "--log") -> None:
+    """UsageError unless ``path`` can be written as a bus log: a file whose suffix names a
+    format canflock writes (``canflock.nodes.buslog``)."""
+    from canflock.nodes.buslog import BusLogError, log_format
+
+    check_output_file(path, option)
+    try:
+        log_format(path)
+    except BusLogError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
 def check_bus_url(url: str, option: str = "--bus") -> None:
     """UsageError unless ``url`` is a well-formed bus URL of an interface python-can knows
     (``canflock.sim_bus.url``); nothing is opened."""

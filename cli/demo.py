@@ -11,6 +11,7 @@ from typing import Any
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from canflock.cli.common import BUS_HELP
+    from canflock.nodes.buslog import SUFFIX_HELP
 
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
@@ -40,6 +41,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument(
         "--bus", help=f"use this bus instead of a simulated one (e.g. socketcan:vcan0): {BUS_HELP}"
+    )
+    p.add_argument(
+        "--bus-log-format",
+        default="log",
+        metavar="SUFFIX",
+        help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
     )
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
     p.add_argument("--motors", type=int, help="scale the rig to N followers")
@@ -97,6 +104,7 @@ def _run(args: argparse.Namespace) -> int:
         check_plugins,
         fail_usage,
     )
+    from canflock.nodes.buslog import BusLogError, log_format
     from canflock.rig import scenario_file
 
     console = Console(stderr=True)
@@ -121,6 +129,11 @@ def _run(args: argparse.Namespace) -> int:
             _check_view(args)
         if args.bus is not None:
             check_bus_url(args.bus)
+        bus_log = "." + args.bus_log_format.lstrip(".")
+        try:
+            log_format(f"bus{bus_log}")
+        except BusLogError as exc:
+            raise UsageError(f"--bus-log-format: {exc}") from None
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run = args.out or Path("runs") / f"demo-{stamp}"
         check_output_dir(run, "--out")
@@ -145,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
         result = run_demo(
             rig, data, run, args.bus, None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
-            screenshot=not args.no_screenshot, launch=args.launch,
+            screenshot=not args.no_screenshot, launch=args.launch, bus_log=bus_log,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code
@@ -242,7 +255,10 @@ def _print_summary(console: object, result: object) -> None:
     if result.picture and "matplotlib" in result.picture:  # said where no viewer could render
         shown["demo.png"] = f"demo.png {result.picture}"
     extra = "".join(f", {shown[f]}" for f in shown if (result.run / f).exists())
-    console.print(f"run folder: {result.run} (bus.log, nodes/, summary.json{extra})")
+    from canflock.nodes.buslog import find_bus_log
+
+    log = find_bus_log(result.run).name
+    console.print(f"run folder: {result.run} ({log}, nodes/, summary.json{extra})")
     print("", file=sys.stderr)
 
 

@@ -55,7 +55,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="S",
         help="print a status line every S seconds (default 2)",
     )
-    p.add_argument("--log", type=Path, help="write every frame of the bus to this candump file")
+    from canflock.nodes.buslog import SUFFIX_HELP
+
+    p.add_argument(
+        "--log", type=Path, help=f"write every frame of the bus to this bus log; {SUFFIX_HELP}"
+    )
     add_presence_args(p)
     p.add_argument(
         "--wait-for",
@@ -72,8 +76,8 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     """The rig, the loop's configuration and the process's bus and zenoh, or UsageError."""
     from canflock.cli.common import (
         UsageError,
+        check_bus_log,
         check_bus_url,
-        check_output_file,
         load_rig,
     )
     from canflock.nodes.supervise import SuperviseConfig, SuperviseProcess
@@ -83,7 +87,7 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     url = args.bus or rig.bus.url
     check_bus_url(url)
     if args.log is not None:
-        check_output_file(args.log, "--log")
+        check_bus_log(args.log)
     for key in ("duration", "start_timeout", "silent_after", "status_every"):
         value = getattr(args, key)
         if value is not None and not (value >= 0 if key == "duration" else value > 0):

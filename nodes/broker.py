@@ -1,8 +1,9 @@
 """``canflock bus serve``: the broker of a simulated CAN segment as a process of its own.
 
 It serves ``canflock.sim_bus.broker.Broker`` on the segment's Unix socket (nodes join it as
-``simbus:<name>``), writes every frame to the bus log (``canflock.nodes.buslog``: candump
-format, whole lines even on a full disk or a kill -9) and, when it stops (SIGINT, SIGTERM or
+``simbus:<name>``), writes every frame to the bus log (``canflock.nodes.buslog``: the format of
+its suffix, .log candump by default, whole records even on a full disk or a kill -9; the
+channel column the segment's name) and, when it stops (SIGINT, SIGTERM or
 its duration), its statistics (JSON, written whole or not at all).
 """
 
@@ -15,12 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog
+from canflock.nodes.buslog import BusLog, BusLogError
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.errors import SetupError
 from canflock.nodes.stop import Stop
 from canflock.sim_bus.broker import Broker
 from canflock.sim_bus.config import BusConfig
+from canflock.sim_bus.url import parse_url
 
 WHO = "canflock bus serve"
 
@@ -43,7 +45,7 @@ def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
     """Run the segment until SIGINT, SIGTERM or the duration; its exit code (SetupError when
     the log cannot be written)."""
     clock = clock or WallClock(spin_s=0.0)
-    writer = _open_log(cfg.log)
+    writer = _open_log(cfg.log, parse_url(f"simbus:{cfg.name}").segment)
     try:
         broker = Broker(cfg.path, cfg.bus, on_frame=writer.on_message_received if writer else None)
     except OSError as exc:
@@ -65,13 +67,13 @@ def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
     return 0
 
 
-def _open_log(path: Path | None) -> BusLog | None:
+def _open_log(path: Path | None, segment: str) -> BusLog | None:
     if path is None:
         return None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return BusLog(path, channel="simbus", who=WHO)
-    except OSError as exc:
+        return BusLog(path, channel=segment, who=WHO)
+    except (OSError, BusLogError) as exc:
         raise SetupError(f"cannot write the log {path}: {exc}") from None
 
 

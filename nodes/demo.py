@@ -35,7 +35,7 @@ import can
 import tomli_w
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog
+from canflock.nodes.buslog import BusLog, log_format
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
@@ -43,6 +43,7 @@ from canflock.protocol import ids
 from canflock.protocol.ids import Command, MotorStatus, NmtState
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import bus_time
+from canflock.sim_bus.url import parse_url
 
 START_POLL_S = 0.05  # the start-up loop: heartbeats and presence
 RUN_POLL_S = 0.02  # the run loop: heartbeats, EMCY, hooks, status
@@ -203,6 +204,7 @@ class DemoPlan:
     view: str | None
     tag: str  # the rig's name on zenoh and the segment's name
     duration_s: float
+    bus_log: str = ".log"  # the bus log's format: bus<bus_log> (canflock.nodes.buslog)
 
     @property
     def hop(self) -> bool:
@@ -223,8 +225,11 @@ def plan_demo(
     duration_s: float | None,
     zenoh: bool,
     view: str | None,
+    bus_log: str = ".log",
 ) -> DemoPlan:
-    """The plan of a run; ValueError for one that cannot work."""
+    """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
+    a bus log format that cannot be written)."""
+    log_format(f"bus{bus_log}")
     hop = rig.network.gateway_hop
     if hop and not (zenoh and bus_url is None):
         raise ValueError(
@@ -235,7 +240,7 @@ def plan_demo(
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration,
+        duration, bus_log,
     )  # fmt: skip
 
 
@@ -253,14 +258,16 @@ def run_demo(
     screenshot: bool = True,
     clock: Clock | None = None,
     launch: Mode = "fork",
+    bus_log: str = ".log",
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
     too (demo.rrd, and with ``screenshot`` demo.png, in the run folder); ``view`` ("spawn" or a
     viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
-    wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``)."""
-    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view)  # before anything is written
+    wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
+    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default)."""
+    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view, bus_log)  # before anything
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
@@ -338,7 +345,7 @@ class Demo:
         for name, url, stem in segments:
             start(name, [
                 "bus", "serve", url.split(":", 1)[1], "--scenario", self.scenario,
-                "--log", str(run / f"{stem}.log"), "--stats-out", str(run / f"{stem}.json"),
+                "--log", str(run / f"{stem}{p.bus_log}"), "--stats-out", str(run / f"{stem}.json"),
                 "--quiet",
             ], self.logs)  # fmt: skip
         if p.hop:  # the followers' segment, joined to the leader's by two gateways
@@ -356,7 +363,9 @@ class Demo:
         bus = join_bus(p.url, p.rig, filtered=p.own_broker, alive=_alive(broker), clock=self.clock)
         self._sup = Supervisor(bus, p.rig)
         if not p.own_broker:  # no broker to log the bus: the supervisor logs every frame
-            self.writer = BusLog(p.run / "bus.log", channel=p.url, who="canflock demo")
+            self.writer = BusLog(
+                p.run / f"bus{p.bus_log}", parse_url(p.url).segment, who="canflock demo"
+            )
             self.sup.writer = self.writer
         if p.zenoh:
             zargs = ["--rig", p.tag, "--connect", self.endpoint]

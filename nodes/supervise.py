@@ -30,6 +30,7 @@ from canflock.sim_bus.capabilities import bus_time
 if TYPE_CHECKING:
     import can
 
+    from canflock.nodes.buslog import BusLog
     from canflock.nodes.supervisor import Supervisor
     from canflock.rig.rig import Rig
 
@@ -257,7 +258,7 @@ def run_supervise(
     stop = Stop().install()
     t0 = clock.now()  # joining the bus counts in the start timeout
     bus: can.BusABC | None = None
-    writer: can.Listener | None = None
+    writer: BusLog | None = None
     presence: Presence | None = None
     try:
         try:
@@ -307,10 +308,16 @@ def _join(
         raise SetupError(f"cannot join the bus {where.url}: {exc}") from None
 
 
-def _writer(where: SuperviseProcess) -> can.Listener | None:
-    import can
+def _writer(where: SuperviseProcess) -> BusLog | None:
+    """The bus log (any format by its suffix, ``canflock.nodes.buslog``) with the bus's name
+    in its channel column."""
+    from canflock.nodes.buslog import BusLog, BusLogError
+    from canflock.sim_bus.url import parse_url
 
     if where.log is None:
         return None
     where.log.parent.mkdir(parents=True, exist_ok=True)
-    return can.CanutilsLogWriter(where.log, channel=where.url)
+    try:
+        return BusLog(where.log, parse_url(where.url).segment, who="canflock supervise")
+    except BusLogError as exc:
+        raise SetupError(f"--log: {exc}") from None
