@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_presence_args, add_scenario_args
+    from canflock.cli.common import BUS_HELP, add_presence_args, add_scenario_args
 
     p = sub.add_parser(
         "supervise", help="start, watch and stop a rig whose nodes run elsewhere",
@@ -27,7 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "node missed the start or went silent during the run, 2 on a bad scenario.",
     )  # fmt: skip
     add_scenario_args(p)
-    p.add_argument("--bus", help="bus URL (default: the scenario's bus.url)")
+    p.add_argument("--bus", help=f"{BUS_HELP} (default: the scenario's bus.url)")
     p.add_argument(
         "--duration",
         type=float,
@@ -55,7 +55,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="S",
         help="print a status line every S seconds (default 2)",
     )
-    p.add_argument("--log", type=Path, help="write every frame of the bus to this candump file")
+    from canflock.nodes.buslog import SUFFIX_HELP
+
+    p.add_argument(
+        "--log", type=Path, help=f"write every frame of the bus to this bus log; {SUFFIX_HELP}"
+    )
     add_presence_args(p)
     p.add_argument(
         "--wait-for",
@@ -72,8 +76,8 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     """The rig, the loop's configuration and the process's bus and zenoh, or UsageError."""
     from canflock.cli.common import (
         UsageError,
+        check_bus_log,
         check_bus_url,
-        check_output_file,
         load_rig,
     )
     from canflock.nodes.supervise import SuperviseConfig, SuperviseProcess
@@ -83,7 +87,7 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     url = args.bus or rig.bus.url
     check_bus_url(url)
     if args.log is not None:
-        check_output_file(args.log, "--log")
+        check_bus_log(args.log)
     for key in ("duration", "start_timeout", "silent_after", "status_every"):
         value = getattr(args, key)
         if value is not None and not (value >= 0 if key == "duration" else value > 0):

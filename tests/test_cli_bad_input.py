@@ -29,7 +29,7 @@ def prepare(tmp: Path) -> None:
     (tmp / "folder").mkdir()
     (tmp / "not-toml.toml").write_text("x = [\n")
     (tmp / "latin1.toml").write_bytes(b"\xff\xfe[scenario]\n")
-    (tmp / "bad-url.toml").write_text('extends = "set-a"\n[bus]\nurl = "nope:x"\n')
+    (tmp / "bad-url.toml").write_text('extends = "set-a"\n[bus]\nurl = "nope"\n')
 
 
 def expand(args: Sequence[str], tmp: Path) -> list[str]:
@@ -76,6 +76,7 @@ PROCESS_CASES: list[tuple[str, list[str], list[str], list[str]]] = [
     ("demo-unknown-scenario", ["demo", "{t}/missing.toml", "--out", "{t}/run"], ["missing.toml"], ["run"]),
     ("demo-motors-zero", ["demo", "--motors", "0", "--out", "{t}/run"], ["--motors"], ["run"]),
     ("demo-bad-bus", ["demo", "--bus", "nope:x", "--out", "{t}/run"], ["--bus", "nope"], ["run"]),
+    ("demo-bus-log-format", ["demo", "--bus-log-format", "db", "--out", "{t}/run"], ["--bus-log-format", ".db"], ["run"]),
     ("demo-bus-url-in-file", ["demo", "{t}/bad-url.toml", "--out", "{t}/run"], ["bus.url"], ["run"]),
     ("demo-out-under-file", ["demo", "--out", "{t}/file/run"], ["--out", "file"], ["file/run"]),
     ("demo-view-bad-url", ["demo", "--view", "nope", "--out", "{t}/run"], ["--view", "nope"], ["run"]),
@@ -84,6 +85,7 @@ PROCESS_CASES: list[tuple[str, list[str], list[str], list[str]]] = [
     ("bridge-bad-bus", ["bridge", "set-a", "--bus", "nope:x"], ["--bus"], []),
     ("gateway-bad-bus", ["gateway", "--bus", "nope:x"], ["--bus"], []),
     ("supervise-log-under-file", ["supervise", "set-a", "--log", "{t}/file/bus.log"], ["--log"], []),
+    ("supervise-log-suffix", ["supervise", "set-a", "--log", "{t}/bus.xyz"], ["--log", ".xyz"], ["bus.xyz"]),
     ("record-bad-endpoint", ["record", "--out", "{t}/x.rrd", "--followers", "4", "--connect", "bogus"], ["bogus"], ["x.rrd"]),
     ("view-bad-viewer-url", ["view", "--followers", "4", "--connect-viewer", "nope"], ["nope"], []),
     ("zenoh-router-bad-endpoint", ["zenoh-router", "--connect", "bogus"], ["bogus"], []),
@@ -150,6 +152,7 @@ INPROCESS_CASES: list[tuple[str, list[str], list[str], list[str]]] = [
     ("bus-serve-bitrate-zero", ["bus", "serve", "x", "--bitrate", "0"], ["--bitrate"], []),
     ("bus-serve-duration-negative", ["bus", "serve", "x", "--duration", "-1"], ["--duration"], []),
     ("bus-serve-log-under-file", ["bus", "serve", "x", "--log", "{t}/file/bus.log"], ["--log"], []),
+    ("bus-serve-log-suffix", ["bus", "serve", "x", "--log", "{t}/bus.db"], ["--log", ".db", ".blf"], ["bus.db"]),
     ("simulate-out-under-file", ["simulate", "set-a", "--out", "{t}/file/x"], ["--out"], []),
     ("simulate-set-wrong-type", ["simulate", "set-a", "--set", "rates.control_hz=abc"], ["rates.control_hz"], []),
     ("simulate-set-no-value", ["simulate", "set-a", "--set", "rates.control_hz"], ["--set"], []),
