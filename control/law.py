@@ -10,6 +10,7 @@ parameters, graph, memory z, dt) so that a node writes only::
     law = Law(scenario.controller, scenario.adjacency, scenario.n, scenario.dt)
     law.warm_up(index, theta, omega)    # compile or load numba's cache now, not in a tick
     u = law(index, theta, omega)        # u_i, eq. (8) / (14); z[i - 1] updated in place
+    law.set_parameter("k2", 25.0)       # a gain at run time (the motor's object 0x2200)
 
 The lockstep simulator (``run_batch``) and the virtual network engine (``run_network``) of the
 same kernel module run the same law on the same layout, so a node's u equals the simulator's
@@ -23,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from canflock.control import gains
 from canflock.control.compiled import Kernels, kernels_for
+from canflock.control.errors import ParamError
 from canflock.control.plugins import BUILTIN, ControllerPlugin, Dynamics, PluginError, plugin_of
 
 
@@ -103,6 +106,7 @@ class Law:
         self.code = int(group.codes[0])
         self.p = group.params[0]
         self._law_one: Callable[..., float] = group.kernels.module.law_one
+        self._A = np.array(A, dtype=np.float64)
         self.adj = listen_graph(controller, A)
         self.z = np.zeros((n, group.n_mem))
         self.dt = float(dt)
@@ -119,6 +123,26 @@ class Law:
         self._law_one(
             self.code, self.p, self.adj, index, theta.copy(), omega.copy(), self.z.copy(), self.dt
         )
+
+    def parameters(self) -> dict[str, float]:
+        """The controller's gains by field name (``canflock.control.gains``: NaN is an unset
+        optional gain; bools and strings are not gains and are left out)."""
+        return {g.name: g.value for g in gains.gains(self.controller)}
+
+    def set_parameter(self, name: str, value: float) -> None:
+        """Set gain ``name`` of the running law: checked as the scenario's value is
+        (ParamError, the law unchanged, if refused), then packed into ``self.p`` in place, so
+        the compiled step reads it from the next call on (its memory z is kept). The graph
+        the law listens with is computed again (a plugin's ``graph`` may read a gain)."""
+        new = gains.with_gain(self.controller, name, value)
+        p = self.plugin.pack(new)
+        adj = listen_graph(new, self._A)
+        if p.size > self.p.size or adj.shape != self.adj.shape:
+            raise ParamError(name, "changes the shape of the packed parameters")
+        self.p[: p.size] = p
+        self.p[p.size :] = 0.0
+        self.adj[...] = adj
+        self.controller = new
 
     def listens_to(self, index: int) -> list[int]:
         """The followers (1..n, not ``index`` itself) whose state the law of ``index`` reads."""
