@@ -15,6 +15,7 @@ nav:
   - Architecture: architecture.md
   - Write your own controller: controllers.md
   - Write your own plant or profile: plants.md
+  - The motor as a CANopen device: canopen.md
   - References:
       - Command line: reference/cli.md
       - Scenario files: reference/scenario.md

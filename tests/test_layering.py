@@ -17,14 +17,14 @@ STDLIB = set(sys.stdlib_module_names)
 #: what each package may import besides the standard library: canflock packages (by folder)
 #: and third-party distributions (by top-level module). Lower layers first.
 ALLOWED: dict[str, set[str]] = {
-    "protocol": {"cantools", "numpy"},
+    "protocol": {"cantools", "numpy", "canopen"},  # canopen.objectdictionary only (below)
     "control": {"numpy", "numba"},
     "sim_bus": {"can", "numpy"},
     "rig": {"protocol", "control", "sim_bus", "pydantic", "tomli_w"},
     "recording": {"protocol", "numpy", "rerun", "pyarrow", "matplotlib"},
     "nodes": {
         "protocol", "control", "sim_bus", "rig", "recording",
-        "can", "numpy", "zenoh", "rerun", "tomli_w", "setproctitle",
+        "can", "numpy", "zenoh", "rerun", "tomli_w", "setproctitle", "canopen",
     },
     "studies": {
         "protocol", "control", "sim_bus", "rig", "recording", "nodes", "host",
@@ -118,6 +118,19 @@ def test_packages_import_only_what_their_layer_allows(package: str) -> None:
             elif top not in ALLOWED[package]:
                 problems.append(f"{rel} imports {name}")
     assert sorted(set(problems)) == []
+
+
+def test_protocol_imports_only_the_pure_part_of_canopen() -> None:
+    """canopen.objectdictionary builds and writes dictionaries; the rest of canopen (network,
+    SDO, NMT) is I/O, for the nodes."""
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in (ROOT / "protocol").rglob("*.py")
+        for name in imports(path)
+        if name.split(".")[0] == "canopen"
+        and not (name + ".").startswith("canopen.objectdictionary.")
+    ]
+    assert offenders == []
 
 
 def test_no_package_imports_the_command_line() -> None:
