@@ -25,6 +25,11 @@ def add_scenario_args(parser: argparse.ArgumentParser) -> None:
 
     names = ", ".join(presets.names())
     parser.add_argument("scenario", help=f"a scenario TOML file or a preset name ({names})")
+    add_overrides(parser)
+
+
+def add_overrides(parser: argparse.ArgumentParser) -> None:
+    """--set KEY=VALUE overrides of the scenario (repeatable)."""
     parser.add_argument(
         "--set",
         dest="overrides",

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 COMMANDS = (
     "demo", "reproduce", "simulate", "scenario", "leader", "motor", "bridge", "record", "view",
     "snapshot", "zenoh-router", "bus", "vcan", "vcan-vm", "supervise", "experiment", "gateway",
-    "faults",
+    "faults", "eds",
 )  # fmt: skip
 
 
