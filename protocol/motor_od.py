@@ -99,7 +99,7 @@ class Device:
     """What the dictionary of one rig's motors takes from the rig: its controller (kind and
     gains), the ``[network]`` settings a drive user may set (their defaults and one-line
     descriptions), the frame periods (TPDO event timers, ms; 0: not a whole number of ms) and
-    whether the rig runs the CAN FD layout (TPDO3 valid, TPDO1/2 not)."""
+    whether the rig runs the CAN FD layout (TPDO4 valid, TPDO2/3 not)."""
 
     controller: str = ""
     gains: tuple[Gain, ...] = ()
@@ -209,21 +209,21 @@ class Pdo(NamedTuple):
     fields: tuple[tuple[str, int, int], ...]
 
 
-REFERENCE_COB_ID = 0x180 + ids.LEADER_NODE  # the leader's TPDO1
+REFERENCE_COB_ID = ids.REFERENCE_ID  # the leader's TPDO1, 0x180 + 0x40
 PDOS: tuple[Pdo, ...] = (
     Pdo(0x1400, "Reference", REFERENCE_COB_ID, False, (
         ("crc", 0x2000, 1), ("counter", 0x2000, 2), ("angle_rad", 0x607A, 0),
         ("speed_rad_s", 0x2018, 0),
     )),
-    Pdo(0x1800, "State", 0x180, True, (
+    Pdo(0x1801, "State", ids.STATE_BASE, True, (
         ("crc", 0x2001, 1), ("counter", 0x2001, 2), ("angle_rad", 0x6064, 0),
         ("speed_rad_s", 0x2010, 0),
     )),
-    Pdo(0x1801, "StateAux", 0x280, True, (
+    Pdo(0x1802, "StateAux", ids.AUX_BASE, True, (
         ("crc", 0x2002, 1), ("counter", 0x2002, 2), ("control_effort", 0x2011, 0),
         ("ref_counter", 0x2012, 0), ("flags", 0x2013, 0), ("current_a", 0x2014, 0),
     )),
-    Pdo(0x1802, "StateFD", 0x380, True, (
+    Pdo(0x1803, "StateFD", ids.STATE_FD_BASE, True, (
         ("crc", 0x2003, 1), ("counter", 0x2003, 2), ("flags", 0x2013, 0),
         ("ref_counter", 0x2012, 0), ("angle_rad", 0x6064, 0), ("speed_rad_s", 0x2015, 0),
         ("control_effort", 0x2016, 0), ("tx_time_us", 0x2017, 0),
@@ -346,7 +346,8 @@ def dictionary(device: Device, node: int | None = None) -> ObjectDictionary:
         f"canflock motor: generated from canflock.protocol.motor_od (do not edit)\n"
         f"scenario {device.scenario or '-'}, controller {device.controller or '-'}, "
         f"layout {'fd' if device.fd else 'classic'}\n"
-        "TPDO3 (StateFD, 20 bytes) is a CAN FD frame, valid only in the fd layout"
+        "TPDO1 is unused (the leader's TPDO1 0x1C0 wins arbitration over every motor frame); "
+        "TPDO4 (StateFD, 20 bytes) is a CAN FD frame, valid only in the fd layout"
     )
     return od
 

@@ -200,11 +200,11 @@ def test_the_masters_pdo_map_from_the_eds_decodes_a_codec_state_frame(rig: Rig) 
     msg = codec().by_name(f"State_{NODE}")
     values = {"crc": 0x5A, "counter": 17, "angle_rad": -2.25, "speed_rad_s": 3.5}
     data = msg.encode(values)
-    rig.master.network.notify(tpdo[1].cob_id, bytearray(data), 0.0)
-    assert tpdo[1].cob_id == 0x180 + NODE
-    assert tpdo[1]["Position actual value"].raw == round(msg.decode(data).angle_rad / 1e-7)
-    assert tpdo[1]["Position actual value"].phys == pytest.approx(-2.25)
-    assert tpdo[1]["Velocity actual value 16"].phys == pytest.approx(3.5)
+    rig.master.network.notify(tpdo[2].cob_id, bytearray(data), 0.0)
+    assert tpdo[2].cob_id == 0x280 + NODE
+    assert tpdo[2]["Position actual value"].raw == round(msg.decode(data).angle_rad / 1e-7)
+    assert tpdo[2]["Position actual value"].phys == pytest.approx(-2.25)
+    assert tpdo[2]["Velocity actual value 16"].phys == pytest.approx(3.5)
 
 
 def test_a_malformed_request_is_counted_and_other_frames_are_left_alone(law: Law) -> None:

@@ -13,7 +13,7 @@ import pytest
 from canopen.objectdictionary import ODVariable, import_od
 
 from canflock.protocol import motor_od
-from canflock.protocol.codec import codec
+from canflock.protocol.codec import codec, database
 from canflock.protocol.motor_od import PDOS, Device, Gain
 
 DEVICE = Device(
@@ -75,16 +75,27 @@ def test_the_eds_is_the_same_text_every_time_and_a_nodes_file_has_no_nodeid() ->
     assert motor_od.eds(DEVICE) == motor_od.eds(DEVICE)
     text = motor_od.eds(DEVICE, 5)
     assert "$NODEID" not in text
-    assert read_eds(text, None)[0x1800][1].default == 0x185
+    assert read_eds(text, None)[0x1801][1].default == 0x285
 
 
 def test_a_tpdo_is_valid_only_in_its_layout() -> None:
     classic = motor_od.dictionary(DEVICE, 3)
     fd = motor_od.dictionary(Device(fd=True), 3)
     valid = motor_od.PDO_NOT_VALID
-    assert [classic[i][1].default & valid for i in (0x1800, 0x1801, 0x1802)] == [0, 0, valid]
-    assert [fd[i][1].default & valid for i in (0x1800, 0x1801, 0x1802)] == [valid, valid, 0]
+    assert [classic[i][1].default & valid for i in (0x1801, 0x1802, 0x1803)] == [0, 0, valid]
+    assert [fd[i][1].default & valid for i in (0x1801, 0x1802, 0x1803)] == [valid, valid, 0]
+    assert 0x1800 not in classic  # TPDO1 unused: the Reference (0x1C0) wins arbitration
     assert classic[0x1400][1].default == 0x1C0  # the leader's (node 0x40) TPDO1
+
+
+def test_the_pdo_cob_ids_are_the_dbcs_frame_ids() -> None:
+    dbc = {m.name: m.frame_id for m in database().messages}
+    for fd in (False, True):
+        od = motor_od.dictionary(Device(fd=fd), 3)
+        for pdo in PDOS:
+            name = "Reference" if pdo.message == "Reference" else f"{pdo.message}_3"
+            cob = od[pdo.comm][1].default & ~motor_od.PDO_NOT_VALID
+            assert cob == dbc[name], pdo
 
 
 def test_every_mapping_is_its_dbc_messages_layout() -> None:
@@ -123,12 +134,12 @@ def test_a_codec_frame_decodes_through_canopens_pdo_map_to_the_same_values(name:
     values = FRAMES[name]
     data = msg.encode(values)
     network = canopen.Network()  # not connected: frames are fed to it
-    # a TPDO is enabled in its own layout only (TPDO3: fd)
+    # a TPDO is enabled in its own layout only (TPDO4: fd)
     node = network.add_node(1, motor_od.dictionary(Device(fd=name == "StateFD_1"), 1))
     pdos = node.rpdo if name == "Reference" else node.tpdo
     pdos.read(from_od=True)
-    number = [p.message for p in PDOS].index(name.removesuffix("_1"))
-    pdo_map = pdos[1 if name == "Reference" else number]
+    pdo = next(p for p in PDOS if p.message == name.removesuffix("_1"))
+    pdo_map = pdos[(pdo.comm & 0xFF) + 1]  # 0x1400: RPDO1, 0x1801: TPDO2, ...
     network.notify(pdo_map.cob_id, bytearray(data), 0.0)
     decoded = msg.decode(data)
     for spec, var in zip(msg.signals, pdo_map.map, strict=True):

@@ -48,7 +48,7 @@ def test_a_rig_at_an_odd_rate_has_no_event_timer_and_fd_has_its_tpdo() -> None:
     d = device.device(rig)
     assert (d.state_period_ms, d.fd) == (0, True)
     od = motor_od.dictionary(d, 2)
-    assert od[0x1802][1].default == 0x382 and od[0x1802][5].default == 0
+    assert od[0x1803][1].default == 0x482 and od[0x1803][5].default == 0
 
 
 @pytest.fixture
