@@ -14,9 +14,9 @@ Three interfaces are checked here, their channel and options typed (``OPTIONS``)
 ``socketcan:<ifname>`` (e.g. ``socketcan:vcan0?fd=1&receive_own_messages=yes``),
 ``virtual:<name>`` and ``simbus:<name|path>`` (``simbus:rig1?name=leader``, our simulated
 segment; a ``bitrate`` or ``data_bitrate`` there must be the segment's own: its broker sets
-them, another is refused). Any other interface python-can knows here (``can.interfaces.BACKENDS``: its
-built-ins and the ``can.interface`` entry points) is passed through: the channel as a string
-and every option as a keyword argument, e.g. ``pcan:PCAN_USBBUS1?bitrate=1000000``,
+them, another is refused). Any other interface python-can knows here
+(``can.interfaces.BACKENDS``: its built-ins and the ``can.interface`` entry points) is passed
+through: the channel as a string and every option as a keyword argument, e.g. ``pcan:PCAN_USBBUS1?bitrate=1000000``,
 ``slcan:/dev/ttyACM0?bitrate=500000&tty_baudrate=115200``,
 ``socketcand:can0?host=127.0.0.1&port=29536``, ``serial:loop://``. Its values become what
 python-can's own command line makes of them (``can.util.cast_from_string``): an integer, a

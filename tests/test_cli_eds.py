@@ -27,7 +27,7 @@ def test_a_nodes_file_with_an_override_reads_back(tmp_path: Path) -> None:
         main(["eds", "set-b", "--set", "controller.k2=25.0", "--node", "2", "--out", str(out)]) == 0
     )
     od = canopen.import_od(str(out))
-    assert od[0x1800][1].default == 0x182 and od[0x1014].default == 0x82
+    assert od[0x1801][1].default == 0x282 and od[0x1014].default == 0x82
     assert od[0x2200]["k2"].default == 25.0
 
 
