@@ -9,6 +9,15 @@ parameter variation) by one period. The plant and the control law are the contro
 References stop: the node extrapolates from the last one (angle + speed x age) for at most
 ``network.extrapolate_s``, then brings its motor to a safe stop (u = -stop_gain omega / b) and
 sends an emergency frame; when valid references return it resumes (and says so, EMCY "resumed").
+
+The motor is a CANopen drive (``canflock.nodes.motor_sdo``): an SDO server over its object
+dictionary (``protocol/canflock_motor.eds``), served in its own tick, through which a master
+reads its state and sets its gains and limits at run time, and a CiA 402 power state machine
+(``protocol/cia402.py``) whose state decides what reaches the plant: the controller's u in
+operation enabled (where NMT start puts it by itself, unless a master drives the
+controlword), the safe stop's braking in quick stop and fault reaction, no torque otherwise. A
+law or plant that is not finite is a fault (fault reaction: braking); the safe stop on a lost
+reference is a warning (statusword bit 7).
 """
 
 from __future__ import annotations
@@ -24,20 +33,22 @@ import numpy as np
 from canflock.control.law import Law
 from canflock.control.plant_runner import PlantRunner
 from canflock.nodes.errors import SetupError
+from canflock.nodes.motor_sdo import MotorSdo
 from canflock.nodes.node import NodeBase, SampleLog
 from canflock.nodes.scheduler import LoopStats, loop_line
 from canflock.nodes.shell import run_node, ticks
-from canflock.protocol import ids
+from canflock.protocol import cia402, ids
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import (
     CLAMP_FLAGS,
     EmcyCode,
     EmcyReason,
     MotorStatus,
+    NmtCommand,
     NmtState,
     StateFlags,
 )
-from canflock.rig.rig import Rig
+from canflock.rig.rig import Network, Rig
 from canflock.rig.scenario_file import load_rig
 
 SAMPLE_COLUMNS = ("t", "theta", "omega", "u", "current", "status", "ref_theta", "ref_age")
@@ -68,6 +79,7 @@ class MotorNode(NodeBase):
             max_age_s=max(0.05, net.extrapolate_s),
         )
         self.rig = rig
+        self._network = net  # the [network] settings now: a master may set limits over SDO
         self.index = index
         self.period_s = s.dt
         self.origin_s = now  # waiting: tick on a grid of our own until the start command
@@ -104,19 +116,54 @@ class MotorNode(NodeBase):
         # node reports ready: never on the first tick of the run
         self.law.warm_up(index, self._theta, self._omega)
         self.plant.warm_up()
+        self.power = cia402.PowerStateMachine()
+        self.sdo = MotorSdo.for_rig(rig, index, drive=self, bus=bus)
+        self.handle(self.sdo.rx_id, self.sdo.on_frame)
         bus.set_filters(
             [
                 {"can_id": i, "can_mask": 0x7FF, "extended": False}
                 for i in (
                     ids.REFERENCE_ID,
                     ids.NMT_ID,
+                    self.sdo.rx_id,
                     *(self._state_of(j) for j in self.neighbours),
                 )
             ]
         )
 
+    # --- the drive a CANopen master sees (motor_sdo.Drive) -----------------------------------
+    @property
+    def network(self) -> Network:
+        """The ``[network]`` settings the motor runs under now (limits, heartbeat time)."""
+        return self._network
+
+    @network.setter
+    def network(self, value: Network) -> None:
+        self._network = value
+        self.heartbeat_s = value.heartbeat_ms / 1000.0
+
+    @property
+    def position_rad(self) -> float:
+        return float(self.plant.state.theta)
+
+    @property
+    def velocity_rad_s(self) -> float:
+        return float(self.plant.state.omega)
+
+    @property
+    def control_effort(self) -> float:
+        return self.u
+
+    @property
+    def current_a(self) -> float:
+        return float(self.plant.state.current)
+
+    @property
+    def target_rad(self) -> float | None:
+        return self.ref.theta if self.ref is not None else None
+
     def _state_of(self, j: int) -> int:
-        return ids.state_fd_id(j) if self.rig.network.layout == "fd" else ids.state_id(j)
+        return ids.state_fd_id(j) if self.network.layout == "fd" else ids.state_id(j)
 
     # --- one tick ----------------------------------------------------------------------------
     def step(self, now: float) -> None:
@@ -132,7 +179,7 @@ class MotorNode(NodeBase):
         # the plant keeps real time: periods the node missed (overruns) pass with u held for
         # network.drive_hold_periods, then with u = 0 (the drive's command watchdog)
         k = max(self.period, round((now - self.t0 - self.phase_s) / self.period_s))
-        hold = self.rig.network.drive_hold_periods
+        hold = self.network.drive_hold_periods
         missed = 0
         while self.period < k:
             self._advance(self.u if hold == 0 or missed < hold else 0.0, self.period)
@@ -149,7 +196,7 @@ class MotorNode(NodeBase):
             ref_age = now - self.ref.rx_s
             if self.plant_not_finite:
                 u = 0.0  # a broken plant: no drive command any more
-            elif ref_age <= self.rig.network.extrapolate_s and not self.law_not_finite:
+            elif ref_age <= self.network.extrapolate_s and not self.law_not_finite:
                 ref_theta = self.ref.theta + self.ref.omega * max(0.0, ref_age)
                 self._theta[0], self._omega[0] = ref_theta, self.ref.omega
                 self._theta[self.index], self._omega[self.index] = theta, omega
@@ -159,8 +206,9 @@ class MotorNode(NodeBase):
                 if not math.isfinite(u):
                     u = self._law_fault(u, omega)
             else:
-                u = -self.rig.network.stop_gain * omega / self.b_nom
+                u = -self.network.stop_gain * omega / self.b_nom
                 self._set_status(MotorStatus.SAFE_STOP)
+        u = self._drive_output(u, omega)
         if not math.isfinite(u):
             u = 0.0
         self.u = u
@@ -171,6 +219,19 @@ class MotorNode(NodeBase):
         self._advance(u, k)
         self.period = k + 1
         self.heartbeat(now)
+
+    def _drive_output(self, u: float, omega: float) -> float:
+        """What the CiA 402 state lets through of the controller's u: all of it in operation
+        enabled, the safe stop's braking in quick stop or fault reaction, nothing otherwise."""
+        power = self.power
+        power.warning = self.status == MotorStatus.SAFE_STOP
+        power.following = self.status == MotorStatus.RUNNING
+        out = power.output()
+        if out is cia402.Output.DRIVE:
+            return u
+        if out is cia402.Output.BRAKE:
+            return -self.network.stop_gain * omega / self.b_nom
+        return 0.0
 
     def _advance(self, u: float, period: int) -> None:
         """The plant over one period, unless it broke (its state turned non-finite)."""
@@ -189,6 +250,8 @@ class MotorNode(NodeBase):
             return
         x[:] = self._last_x
         self.plant_not_finite = 1
+        self.power.fault()  # a broken plant: fault, no torque (the reaction has nothing to do)
+        self.power.fault_reaction_done()
         self._set_status(MotorStatus.SAFE_STOP, quiet=True)
         self.emcy(EmcyCode.USER_SOFTWARE, EmcyReason.PLANT_NOT_FINITE, 0)
         self.emcy_sent += 1
@@ -197,10 +260,11 @@ class MotorNode(NodeBase):
         """The law gave NaN or inf: count it, send an EMCY and stay in the safe stop for the
         rest of the run (the law's memory may hold the bad value); the safe stop's u."""
         self.law_not_finite += 1
+        self.power.fault()  # fault reaction: the safe stop's braking, for the rest of the run
         self._set_status(MotorStatus.SAFE_STOP, quiet=True)
         self.emcy(EmcyCode.USER_SOFTWARE, EmcyReason.LAW_NOT_FINITE, 1 if math.isnan(u) else 2)
         self.emcy_sent += 1
-        return -self.rig.network.stop_gain * omega / self.b_nom
+        return -self.network.stop_gain * omega / self.b_nom
 
     def _set_status(self, status: MotorStatus, quiet: bool = False) -> None:
         if status == self.status:
@@ -211,7 +275,7 @@ class MotorNode(NodeBase):
             self.emcy(
                 EmcyCode.REFERENCE_TIMEOUT,
                 EmcyReason.REFERENCE_TIMEOUT,
-                round(self.rig.network.extrapolate_s * 1000),
+                round(self.network.extrapolate_s * 1000),
             )
             self.emcy_sent += 1
         elif self.status == MotorStatus.SAFE_STOP:
@@ -232,7 +296,7 @@ class MotorNode(NodeBase):
             flags |= StateFlags.E2E_REJECTIONS
             self._rejections_seen = rejected
         ref_counter = self.ref.counter if self.ref else 0
-        net = self.rig.network
+        net = self.network
         if net.layout == "fd":
             tx_us = round((self.t0 or 0.0) * 1e6 + k * self.period_s * 1e6) & 0xFFFFFFFF
             self._send_clamped(
@@ -289,6 +353,16 @@ class MotorNode(NodeBase):
             if kind in (ids.FrameKind.STATE, ids.FrameKind.STATE_FD) and node in self.neighbours:
                 self._theta[node], self._omega[node] = v.angle_rad, v.speed_rad_s
 
+    def handle_nmt(self, value: Any, at: float, now: float) -> NmtCommand | None:
+        """NMT as every node takes it, and the drive's part: NMT start auto-enables the CiA
+        402 machine (unless a master drives the controlword), a reset resets it."""
+        command = super().handle_nmt(value, at, now)
+        if command == NmtCommand.START:
+            self.power.nmt_start()
+        elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self.power.reset()
+        return command
+
     def start(self, at: float) -> None:
         """The first NMT start: t0 is the start frame's time (every node takes the same)."""
         if self.t0 is None:
@@ -311,6 +385,8 @@ class MotorNode(NodeBase):
             "emcy_sent": self.emcy_sent,
             "frames_clamped": self.clamped,
             "frames": self.counters(),
+            "sdo": self.sdo.statistics(),
+            "cia402": self.power.state.value,
             "loop": loop,
         }
 

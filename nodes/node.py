@@ -91,6 +91,7 @@ class NodeBase:
         self.bus_errors = 0  # receive errors: the bus went away or sent garbage
         self.done = False
         self._messages: dict[int, can.Message] = {}
+        self._handlers: dict[int, Callable[[can.Message, float], object]] = {}
 
     # --- sending ---------------------------------------------------------------------------
     def send(self, frame_id: int, data: bytes) -> bool:
@@ -147,7 +148,7 @@ class NodeBase:
             self.ignored_nmt += 1
             return None
 
-    def handle_nmt(self, value: Any, at: float, now: float) -> None:
+    def handle_nmt(self, value: Any, at: float, now: float) -> NmtCommand | None:
         """CiA 301 NMT module control of a decoded NMT frame received at ``at``: start makes
         the node operational (the first start also starts the run: ``start(at)``); stop ends
         the run (a last heartbeat says stopped); pre-operational stops the PDOs until the next
@@ -156,12 +157,12 @@ class NodeBase:
         tick after it (as the virtual network engine models the rig's traffic)."""
         command = self.nmt_command(value)
         if command is None:
-            return
+            return None
         if command == NmtCommand.START:
             self.start(at)
             self.nmt_state = NmtState.OPERATIONAL
             self._next_heartbeat = -math.inf
-            return
+            return command
         if command == NmtCommand.STOP:
             self.nmt_state = NmtState.STOPPED
             self.done = True
@@ -170,6 +171,7 @@ class NodeBase:
         else:  # reset node / reset communication
             self.nmt_state, self.booted = NmtState.PRE_OPERATIONAL, False
         self.beat_now(now)
+        return command
 
     def start(self, at: float) -> None:
         """What the node does on the first NMT start (at: the frame's time); nothing here."""
@@ -193,8 +195,15 @@ class NodeBase:
         self.send(eid, self.codec.by_id(eid).encode(values))
 
     # --- receiving ---------------------------------------------------------------------------
+    def handle(self, frame_id: int, handler: Callable[[can.Message, float], object]) -> None:
+        """Frames of ``frame_id`` go to ``handler(msg, now)`` in ``poll`` (an SDO server's
+        requests), not through the E2E receiver: they are not the DBC's."""
+        self._handlers[frame_id] = handler
+
     def poll(self, now: float) -> Iterator[tuple[can.Message, Accepted | Rejected]]:
-        """Every frame waiting on the bus, checked by the E2E receiver."""
+        """Every frame waiting on the bus, checked by the E2E receiver (those of an id given
+        to ``handle`` are handed to its handler instead)."""
+        handlers = self._handlers
         while True:
             try:
                 msg = self.bus.recv(0.0)
@@ -204,6 +213,10 @@ class NodeBase:
             if msg is None:
                 return
             self.received += 1
+            handler = handlers.get(msg.arbitration_id) if handlers else None
+            if handler is not None and not msg.is_extended_id:
+                handler(msg, now)
+                continue
             yield msg, self.receiver.feed_message(msg, now)
 
     def counters(self) -> dict[str, Any]:
