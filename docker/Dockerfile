@@ -19,7 +19,7 @@ ENV VIRTUAL_ENV=/opt/canflock \
 
 WORKDIR /src
 # the dependencies first (their own layer: a change of the code does not download them again)
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 RUN python3 -m venv /opt/canflock \
     && python3 -c "import tomllib; d = tomllib.load(open('pyproject.toml', 'rb')); \
 print('\n'.join([*d['build-system']['requires'], *d['project']['dependencies']]))" \
