@@ -95,7 +95,7 @@ def run_rig(
                 "set-a",
                 "--duration",
                 str(seconds),
-                "--motors",
+                "--followers",
                 str(followers),
                 "--out",
                 str(run),

@@ -17,23 +17,25 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         description="Serve a simulated CAN segment (simbus) that nodes in other "
         "processes join, query it, or bound every frame's response time.",
     )
-    verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
+    from canflock.cli.common import add_optional_scenario_arg, add_scenario_args
 
+    verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
     serve = verbs.add_parser(
         "serve",
         help="run a simulated CAN segment (the broker) until Ctrl-C",
         description="Run the broker of a simulated CAN segment: nodes join it as "
         "simbus:<name> (python-can interface 'simbus'). Bit timing, arbitration and faults come "
-        "from a scenario's [bus] table (--scenario) and the options below, which override it. "
+        "from a scenario's [bus] table (SCENARIO) and the options below, which override it. "
         "Stops cleanly on SIGINT/SIGTERM, after writing the log and the statistics.",
     )
     serve.add_argument(
         "name",
         nargs="?",
         default="canflock",
+        metavar="NAME",
         help="segment name (socket in the run directory) or an absolute socket path",
     )
-    serve.add_argument("--scenario", help="take the [bus] table of this scenario file or preset")
+    add_optional_scenario_arg(serve, "take the [bus] table of this scenario file or preset")
     serve.add_argument("--bitrate", type=int, help="nominal bit rate in bit/s (default 1000000)")
     serve.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate in bit/s")
     serve.add_argument("--stuffing", choices=("worst", "exact", "none"), help="bit stuffing model")
@@ -44,11 +46,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument("--log", type=Path, help="write every frame to this candump (.log) file")
     serve.add_argument("--stats-out", type=Path, help="write the final statistics (JSON) here")
     serve.add_argument("--duration", type=float, help="stop after this many seconds")
-    serve.add_argument("--quiet", action="store_true", help="no status output")
     serve.set_defaults(func=_serve)
 
     stats = verbs.add_parser("stats", help="print the statistics of a running segment")
-    stats.add_argument("name", nargs="?", default="canflock", help="segment name or socket path")
+    stats.add_argument(
+        "name", nargs="?", default="canflock", metavar="NAME", help="segment name or socket path"
+    )
     stats.add_argument("--json", action="store_true", help="print JSON")
     stats.set_defaults(func=_stats)
 
@@ -59,8 +62,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "rates) and bound each frame's worst-case response time (Davis, Burns, Bril, Lukkien "
         "2007) at the scenario's bit rate.",
     )
-    from canflock.cli.common import add_scenario_args
-
     add_scenario_args(analyze)
     analyze.add_argument("--bitrate", type=int, help="override the bus bit rate (bit/s)")
     analyze.add_argument("--json", action="store_true", help="print JSON")
@@ -122,7 +123,7 @@ def _serve(args: argparse.Namespace) -> int:
                 check_output_file(path, option)
         cfg = BrokerConfig(
             args.name, simbus_socket_path(args.name), _bus_config(args), args.log,
-            args.stats_out, args.duration, args.quiet,
+            args.stats_out, args.duration,
         )  # fmt: skip
         return serve(cfg)
     except (UsageError, BusUrlError) as exc:

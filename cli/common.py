@@ -24,7 +24,9 @@ def add_scenario_args(parser: argparse.ArgumentParser) -> None:
     from canflock.rig import presets
 
     names = ", ".join(presets.names())
-    parser.add_argument("scenario", help=f"a scenario TOML file or a preset name ({names})")
+    parser.add_argument(
+        "scenario", metavar="SCENARIO", help=f"a scenario TOML file or a preset name ({names})"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -35,17 +37,30 @@ def add_scenario_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_optional_scenario_arg(p: argparse.ArgumentParser, help: str) -> None:
+    """An optional SCENARIO positional (its old spelling --scenario kept as an alias)."""
+    from canflock.cli.options import KeepGiven, deprecated_alias
+
+    p.add_argument("scenario", nargs="?", action=KeepGiven, metavar="SCENARIO", help=help)
+    deprecated_alias(p, "--scenario", "scenario")
+
+
 def add_presence_args(p: argparse.ArgumentParser) -> None:
-    """--rig, --zenoh and --zenoh-config of a node process (presence is off without --zenoh)."""
+    """--rig, --connect and --zenoh-config of a node process (presence is off without
+    --connect or --zenoh-config)."""
+    from canflock.cli.options import deprecated_alias
+
     p.add_argument("--rig", default="canflock", help="rig name (zenoh keys canflock/<rig>/...)")
     p.add_argument(
-        "--zenoh",
+        "--connect",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="announce this node on zenoh through this router (tcp/127.0.0.1:PORT)",
+        help="announce this node on zenoh through this router, e.g. tcp/127.0.0.1:7447 "
+        "(repeatable)",
     )
-    p.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    deprecated_alias(p, "--zenoh", "connect")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 configuration file")
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -68,6 +83,7 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--zenoh-config",
+        metavar="FILE",
         help="a zenoh JSON5 configuration file (or $ZENOH_CONFIG); "
         "it replaces canflock's safe defaults",
     )

@@ -10,6 +10,8 @@ from typing import Any
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from canflock.cli.options import deprecated_alias
+
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
         description="Start the simulated CAN bus (or use --bus socketcan:vcan0), the leader and "
@@ -26,6 +28,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "scenario",
         nargs="?",
         default="set-a",
+        metavar="SCENARIO",
         help="scenario file or preset (default: set-a, Experiment 2 with set A)",
     )
     p.add_argument(
@@ -38,7 +41,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument("--bus", help="use this bus instead of a simulated one (socketcan:vcan0)")
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
-    p.add_argument("--motors", type=int, help="scale the rig to N followers")
+    p.add_argument("--followers", type=int, metavar="N", help="scale the rig to N followers")
+    deprecated_alias(p, "--motors", "followers")
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
     p.add_argument(
         "--view",
@@ -100,8 +104,8 @@ def _run(args: argparse.Namespace) -> int:
         label, data = scenario_file.load_raw(args.scenario)
         if args.overrides:
             data = scenario_file.apply_overrides(data, args.overrides)
-        if args.motors is not None:
-            data = scenario_file.scale_followers(data, args.motors)
+        if args.followers is not None:
+            data = scenario_file.scale_followers(data, args.followers)
         if args.duration is not None:
             if not args.duration > 0:
                 raise UsageError(f"--duration: must be > 0 (got {args.duration})")

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
-import sys
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 DESCRIPTION = """\
 Run every point of a sweep file (a base scenario and the axes to vary: delay, jitter, loss,
@@ -60,7 +62,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument("--fresh", action="store_true", help="forget the folder's earlier runs")
     p.add_argument("--repetitions", type=int, metavar="R", help="repetitions (not the file's)")
-    p.add_argument("--rrd", action="store_true", help="one .rrd recording per point (rep 0)")
+    p.add_argument(
+        "--rrd", dest="rrd_per_point", action="store_true",
+        help="one .rrd recording per point (rep 0)",
+    )  # fmt: skip
     p.add_argument(
         "--dry-run", action="store_true", help="check the sweep and list its points; run nothing"
     )
@@ -160,10 +165,10 @@ def _run(args: argparse.Namespace) -> int:
     done = set() if args.fresh else done_keys(read_records(out), sweep.hash)
     todo = sum(1 for p, m, r in runs if (p.id, m, r) not in done)
     if done:
-        print(f"canflock experiment: resuming: {len(runs) - todo} of {len(runs)} runs done")
+        log.info("resuming: %d of %d runs done", len(runs) - todo, len(runs))
 
     def notice() -> None:
-        print("\ncanflock experiment: stopping after this run (Ctrl-C again: now)", file=sys.stderr)
+        log.warning("stopping after this run (Ctrl-C again: now)")
 
     stop = Stop((signal.SIGINT,), escalate=True, notice=notice)
     try:
@@ -173,7 +178,7 @@ def _run(args: argparse.Namespace) -> int:
                 out,
                 jobs=args.jobs,
                 fresh=args.fresh,
-                rrd=True if args.rrd else None,
+                rrd=True if args.rrd_per_point else None,
                 progress=advance,  # type: ignore[arg-type]
                 stop=stop,
             )
@@ -201,6 +206,6 @@ def _summary(out: Path, outcome: object) -> int:
     print(f"  report:  {out / 'report.md'}")
     print(f"  results: {out / 'results.csv'}, {out / 'results.json'}")
     if outcome.interrupted:
-        print("canflock experiment: interrupted; run the same command again to resume")
+        log.warning("interrupted; run the same command again to resume")
         return 130
     return 1 if failed else 0

@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import sys
+import logging
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from canflock.cli.options import deprecated_alias
+
     p = sub.add_parser(
         "faults",
         help="the fault campaign: one demo run per fault, detection and outcome checked",
@@ -23,11 +27,17 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "The disk-full fault mounts a small tmpfs and needs root (--only to leave it out).",
     )
     p.add_argument(
-        "scenario", nargs="?", default="set-a", help="scenario file or preset (default: set-a)"
+        "scenario",
+        nargs="?",
+        default="set-a",
+        metavar="SCENARIO",
+        help="scenario file or preset (default: set-a)",
     )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key (repeatable)")  # fmt: skip
-    p.add_argument("--motors", type=int, default=2, help="followers in the rig (default: 2)")
+    p.add_argument("--followers", type=int, default=2, metavar="N",
+                   help="followers in the rig (default: 2)")  # fmt: skip
+    deprecated_alias(p, "--motors", "followers")
     p.add_argument("--rate", type=float, default=RATE_HZ, metavar="HZ",
                    help=f"control and reference rate (default: {RATE_HZ:g} Hz, half the demo's: "
                    "a shared 2-core host keeps real time; no fault depends on it)")  # fmt: skip
@@ -48,14 +58,14 @@ def _run(args: argparse.Namespace) -> int:
     from canflock.studies.faults.run import run_campaign, write_results
 
     try:
-        if not 1 <= args.motors <= 8:
-            raise UsageError(f"--motors: 1..8 followers (got {args.motors})")
+        if not 1 <= args.followers <= 8:
+            raise UsageError(f"--followers: 1..8 (got {args.followers})")
         if not 50 <= args.rate <= 2000:
             raise UsageError(f"--rate: 50..2000 Hz (got {args.rate:g})")
         label, data = scenario_file.load_raw(args.scenario)
         overrides = [f"rates.control_hz={args.rate:g}", *args.overrides]
         data = scenario_file.apply_overrides(data, overrides)
-        data = scenario_file.scale_followers(data, args.motors)
+        data = scenario_file.scale_followers(data, args.followers)
         rig = scenario_file.rig_from_dict(data, label)
         if rig.network.gateway_hop:
             raise UsageError("network.gateway_hop: the campaign runs the one-segment rig")
@@ -83,13 +93,13 @@ def _run(args: argparse.Namespace) -> int:
     rows = run_campaign(faults, rig, data, out, say=_say)
     print(write_results(out, rows, rig))
     failed = [r.name for r in rows if not r.ok]
-    print(
-        f"canflock faults: {len(rows) - len(failed)}/{len(rows)} faults had their expected "
-        f"outcome{'; failed: ' + ', '.join(failed) if failed else ''}; {out}/faults.md",
-        file=sys.stderr,
-    )
+    (log.warning if failed else log.info)(
+        "%d/%d faults had their expected outcome%s; %s/faults.md", len(rows) - len(failed),
+        len(rows), "; failed: " + ", ".join(failed) if failed else "", out,
+    )  # fmt: skip
     return 1 if failed else 0
 
 
 def _say(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
+    """A progress line of the campaign (the log: ``canflock faults: ...``)."""
+    log.info("%s", line)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_zenoh_args
+    from canflock.cli.common import add_optional_scenario_arg, add_zenoh_args
 
     p = sub.add_parser(
         "gateway", help="join a CAN bus to zenoh (frames both ways, between segments)",
@@ -21,9 +21,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "canflock/<rig>/nodes/gateway-<segment>. Payload layout: canflock.nodes.gateway. "
         "Stops on SIGINT or SIGTERM.",
     )  # fmt: skip
+    add_optional_scenario_arg(p, "scenario or preset whose bus settings apply (default set-a)")
     p.add_argument("--bus", required=True, help="bus URL (simbus:NAME, virtual:NAME, socketcan:IF)")
     p.add_argument("--segment", help="segment name in the keys (default: the bus's channel)")
-    p.add_argument("--scenario", help="scenario or preset whose bus settings apply (default set-a)")
     p.add_argument(
         "--to-zenoh", metavar="FILTER",
         help="identifiers forwarded bus -> zenoh: ID, LO-HI or ID/MASK in hex, comma separated "

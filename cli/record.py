@@ -15,12 +15,18 @@ READINGS = ("stop", "wrap", "lead", "track")  # canflock.control.metrics.SYNC_RE
 
 def add_recorder_args(p: argparse.ArgumentParser, *, live: bool) -> None:
     """The options ``canflock record`` and ``canflock view`` share (see run_recorder)."""
+    from canflock.cli.common import add_optional_scenario_arg
+
+    add_optional_scenario_arg(
+        p, "a scenario TOML file or preset: the followers and the sync reading (default: "
+        "--followers, else asked of the bridge on canflock/<rig>/config)",
+    )  # fmt: skip
     p.add_argument("--rig", default="canflock", help="rig name: keys canflock/<rig>/...")
     p.add_argument(
         "--followers",
         type=int,
         metavar="N",
-        help="followers of the rig (default: from --scenario, else asked of the "
+        help="followers of the rig (default: from SCENARIO, else asked of the "
         "bridge on canflock/<rig>/config)",
     )
     p.add_argument(
@@ -28,11 +34,6 @@ def add_recorder_args(p: argparse.ArgumentParser, *, live: bool) -> None:
         choices=READINGS,
         default="stop",
         help="sync reading of sync/errors with --followers (default stop)",
-    )
-    p.add_argument(
-        "--scenario",
-        metavar="FILE",
-        help="a scenario TOML file or preset: the followers and the sync reading",
     )
     _add_zenoh_args(p)
     _add_output_args(p, live=live)
@@ -128,9 +129,9 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``canflock record`` as a program of its own."""
-    parser = argparse.ArgumentParser(prog="canflock record")
-    add_recorder_args(parser, live=False)
-    return _run(parser.parse_args(argv))
+    from canflock.cli.main import standalone
+
+    return standalone("canflock record", lambda p: add_recorder_args(p, live=False), _run, argv)
 
 
 if __name__ == "__main__":

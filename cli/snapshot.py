@@ -6,6 +6,7 @@ Also runnable without the ``canflock`` entry point: ``python -m canflock.cli.sna
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -79,7 +80,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    print(f"canflock snapshot: {png} ({shot.describe()})", file=sys.stderr)
+    logging.getLogger(__name__).info("%s (%s)", png, shot.describe())
     return 0
 
 
@@ -111,9 +112,9 @@ def _problem(args: argparse.Namespace) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``canflock snapshot`` as a program of its own."""
-    parser = argparse.ArgumentParser(prog="canflock snapshot")
-    add_snapshot_args(parser)
-    return run_snapshot(parser.parse_args(argv))
+    from canflock.cli.main import standalone
+
+    return standalone("canflock snapshot", add_snapshot_args, run_snapshot, argv)
 
 
 if __name__ == "__main__":

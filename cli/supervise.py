@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -63,7 +63,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default=[],
         metavar="NAME",
         help="also wait for this node's zenoh presence before the start, e.g. bridge or "
-        "recorder (repeatable; needs --zenoh)",
+        "recorder (repeatable; needs --connect)",
     )
     p.set_defaults(func=_run)
 
@@ -89,8 +89,8 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
         if value is not None and not (value >= 0 if key == "duration" else value > 0):
             flag = "--" + key.replace("_", "-")
             raise UsageError(f"{flag}: must be {'>= 0' if key == 'duration' else '> 0'}")
-    if args.wait_for and not (args.zenoh or args.zenoh_config):
-        raise UsageError("--wait-for needs --zenoh ENDPOINT (or --zenoh-config)")
+    if args.wait_for and not (args.connect or args.zenoh_config):
+        raise UsageError("--wait-for needs --connect ENDPOINT (or --zenoh-config)")
     nodes = {ids.LEADER_NODE: "leader"} | {i: f"motor-{i}" for i in range(1, rig.scenario.n + 1)}
     heartbeat_s = rig.network.heartbeat_ms / 1000
     config = SuperviseConfig(
@@ -101,13 +101,18 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
         status_every_s=args.status_every,
     )
     where = SuperviseProcess(
-        url, args.log, args.rig, tuple(args.zenoh), args.zenoh_config, tuple(args.wait_for)
+        url, args.log, args.rig, tuple(args.connect), args.zenoh_config, tuple(args.wait_for)
     )
     return rig, config, where
 
 
 def _say(line: str) -> None:
-    print(f"supervise: {line}", file=sys.stderr, flush=True)
+    """A progress or status line of the supervisor (the log: ``canflock supervise: ...``)."""
+    logging.getLogger("canflock.cli.supervise").info("%s", line)
+
+
+def _warn(line: str) -> None:
+    logging.getLogger("canflock.cli.supervise").warning("%s", line)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -130,17 +135,17 @@ def _run(args: argparse.Namespace) -> int:
 def _report(out: Outcome, start_timeout_s: float) -> None:
     missing = ", ".join(out.missed_start) or "-"
     if out.interrupted:
-        _say(f"interrupted before the start (not up yet: {missing}); STOP sent")
+        _warn(f"interrupted before the start (not up yet: {missing}); STOP sent")
         return
     if not out.started:
-        _say(f"missed the start (no heartbeat within {start_timeout_s:g} s): {missing}; STOP sent")
+        _warn(f"missed the start (no heartbeat within {start_timeout_s:g} s): {missing}; STOP sent")
         return
     if out.gaps:
         gaps = ", ".join(f"{name} {age:.2f} s" for name, age in out.gaps.items())
         _say(f"longest heartbeat gap: {gaps}")
     for name, age in out.silent.items():
-        _say(f"{name} went silent during the run (longest gap {age:.1f} s without a heartbeat)")
+        _warn(f"{name} went silent during the run (longest gap {age:.1f} s without a heartbeat)")
     if out.not_stopped:
-        _say(f"warning: still beating after STOP: {', '.join(out.not_stopped)}")
+        _warn(f"still beating after STOP: {', '.join(out.not_stopped)}")
     verdict = "FAILED: a node went silent" if out.silent else "ok"
-    _say(f"ran {out.ran_s:.1f} s, STOP sent: {verdict}")
+    (_warn if out.silent else _say)(f"ran {out.ran_s:.1f} s, STOP sent: {verdict}")

@@ -13,7 +13,8 @@ kernel has none. virtme-ng boots a distribution kernel (the newest /boot/vmlinuz
 modules include vcan, or --kernel) under qemu over a read-only view of this machine's
 files; the guest loads vcan, creates and raises the interfaces (--interface, default vcan0),
 and runs COMMAND in the current directory with this venv first on PATH. Output goes to this
-terminal; files outside the guest's /tmp are read-only except the --rwdir directories.
+terminal (with -v the VM's console too); files outside the guest's /tmp are read-only except
+the --rwdir directories.
 Python runs about 16x slower under emulation: use low rates (100-200 Hz) in there.
 
 Prerequisites (each missing one is named with how to install it):
@@ -74,7 +75,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--cache-dir", type=Path, help="images and compiled kernels (~/.cache/canflock/vm)"
     )
     p.add_argument("--check", action="store_true", help="only check the prerequisites")
-    p.add_argument("-v", "--verbose", action="store_true", help="show the VM's console")
     p.add_argument("command", nargs=argparse.REMAINDER, metavar="-- COMMAND", help="what to run")
     p.set_defaults(func=_run)
 
@@ -103,6 +103,7 @@ def _check(args: argparse.Namespace) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.cli.common import UsageError, fail_usage
+    from canflock.cli.options import verbosity
     from canflock.host import vm
 
     try:
@@ -120,7 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         kvm=args.kvm,
         images=not args.no_images,
         cache_dir=args.cache_dir,
-        verbose=args.verbose,
+        verbose=verbosity(args) > 0,
     )
     if args.check:
         missing = vm.missing_prerequisites(cfg)

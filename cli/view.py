@@ -32,11 +32,10 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``canflock view`` as a program of its own."""
+    from canflock.cli.main import standalone
     from canflock.cli.record import add_recorder_args
 
-    parser = argparse.ArgumentParser(prog="canflock view")
-    add_recorder_args(parser, live=True)
-    return _run(parser.parse_args(argv))
+    return standalone("canflock view", lambda p: add_recorder_args(p, live=True), _run, argv)
 
 
 if __name__ == "__main__":

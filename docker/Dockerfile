@@ -36,6 +36,7 @@ COPY studies/ studies/
 COPY host/ host/
 COPY cli/ cli/
 COPY api/ api/
+COPY entry/ entry/
 RUN pip install --progress-bar off --no-deps --no-build-isolation . \
     && rm -rf /src/build /src/*.egg-info \
     && rerun analytics disable \

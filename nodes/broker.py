@@ -9,7 +9,7 @@ its duration), its statistics (JSON, written whole or not at all).
 from __future__ import annotations
 
 import json
-import sys
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,8 @@ from canflock.nodes.stop import Stop
 from canflock.sim_bus.broker import Broker
 from canflock.sim_bus.config import BusConfig
 
-WHO = "canflock bus serve"
+WHO = "canflock bus serve"  # the bus log's writer (its header)
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,6 @@ class BrokerConfig:
     log: Path | None = None
     stats_out: Path | None = None
     duration_s: float | None = None
-    quiet: bool = False
 
 
 def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
@@ -49,19 +49,19 @@ def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
     except OSError as exc:
         if writer:
             writer.stop()
-        print(f"{WHO}: cannot serve {cfg.path}: {exc.strerror or exc}", file=sys.stderr)
+        log.error("cannot serve %s: %s", cfg.path, exc.strerror or exc)
         return 1
     stop = Stop().install()
     end = None if cfg.duration_s is None else clock.now() + cfg.duration_s
-    _say(cfg, f"{WHO}: simbus:{cfg.name} at {cfg.path}, {cfg.bus.bitrate} bit/s "
-         f"({cfg.bus.stuffing} stuffing); Ctrl-C stops")  # fmt: skip
+    log.info("simbus:%s at %s, %d bit/s (%s stuffing); Ctrl-C stops", cfg.name, cfg.path,
+             cfg.bus.bitrate, cfg.bus.stuffing)  # fmt: skip
     try:
         broker.serve(lambda: stop() or (end is not None and clock.now() >= end))
     finally:
         snapshot = _close(broker, writer, cfg.stats_out)
     b = snapshot["bus"]
-    _say(cfg, f"{WHO}: stopped; {b['frames']} frames, load {100 * b['load']:.1f} %, "
-         f"{b['error_frames']} error frames, {b['lost_frames']} lost")  # fmt: skip
+    log.info("stopped; %d frames, load %.1f %%, %d error frames, %d lost", b["frames"],
+             100 * b["load"], b["error_frames"], b["lost_frames"])  # fmt: skip
     return 0
 
 
@@ -87,10 +87,5 @@ def _close(broker: Broker, writer: BusLog | None, stats_out: Path | None) -> dic
             stats_out.parent.mkdir(parents=True, exist_ok=True)
             runfolder.write_text(stats_out, json.dumps(snapshot, indent=1, default=str))
         except OSError as exc:
-            print(f"{WHO}: cannot write {stats_out}: {exc}", file=sys.stderr)
+            log.error("cannot write %s: %s", stats_out, exc)
     return snapshot
-
-
-def _say(cfg: BrokerConfig, line: str) -> None:
-    if not cfg.quiet:
-        print(line, flush=True)

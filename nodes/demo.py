@@ -337,15 +337,14 @@ class Demo:
         segments += [("broker-b", p.follower_url, "bus-b")] if p.hop else []
         for name, url, stem in segments:
             start(name, [
-                "bus", "serve", url.split(":", 1)[1], "--scenario", self.scenario,
+                "bus", "serve", url.split(":", 1)[1], self.scenario,
                 "--log", str(run / f"{stem}.log"), "--stats-out", str(run / f"{stem}.json"),
-                "--quiet",
             ], self.logs)  # fmt: skip
         if p.hop:  # the followers' segment, joined to the leader's by two gateways
             for name, seg_url in (("gateway-a", p.url), ("gateway-b", p.follower_url)):
                 start(name, [
-                    "gateway", "--segment", name.rsplit("-", 1)[1], "--bus", seg_url,
-                    "--scenario", self.scenario, "--rig", p.tag, "--connect", self.endpoint,
+                    "gateway", self.scenario, "--segment", name.rsplit("-", 1)[1],
+                    "--bus", seg_url, "--rig", p.tag, "--connect", self.endpoint,
                     "--out", str(run / "nodes"),
                 ], self.logs)  # fmt: skip
 
@@ -368,15 +367,16 @@ class Demo:
             view = p.view
             rec = [
                 "view" if view else "record",  # view: a live viewer, and the file as well
+                self.scenario,
                 *(["--connect-viewer", view] if view and view != "spawn" else []),
-                *zargs, "--scenario", self.scenario, "--out", str(p.run / "demo.rrd"),
+                *zargs, "--out", str(p.run / "demo.rrd"),
             ]  # fmt: skip
             self.services.start("recorder", rec, self.logs)
 
     def start_nodes(self) -> None:
         """The leader and every motor; pids.json names every process."""
         p = self.plan
-        presence = ["--rig", p.tag, "--zenoh", self.endpoint] if p.zenoh else []
+        presence = ["--rig", p.tag, "--connect", self.endpoint] if p.zenoh else []
         out = ["--out", str(p.run / "nodes"), *presence]
         spec = [("leader", ids.LEADER_NODE, ["leader", self.scenario, "--bus", p.url, *out])]
         spec += [

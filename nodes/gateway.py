@@ -37,8 +37,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import re
-import sys
 import threading
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -62,6 +62,8 @@ from canflock.protocol.gateway import (
     segment_id,
 )
 from canflock.protocol.sequence import SequenceTracker
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from canflock.nodes.zsession import Mode
@@ -371,7 +373,7 @@ class GatewayNode:
         try:
             msg = self.bus.recv(wait)
         except can.CanError as exc:
-            print(f"gateway: lost the bus: {exc}", file=sys.stderr)
+            log.error("lost the bus: %s", exc)
             self.lost_bus = True
             return
         now = self.clock.now()

@@ -29,6 +29,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import io
+import logging
 import multiprocessing
 import multiprocessing.forkserver
 import os
@@ -68,6 +69,22 @@ def command(argv: list[str]) -> list[str]:
     return [sys.executable, "-m", "canflock.cli", *argv]
 
 
+def verbosity_flags() -> list[str]:
+    """The ``-v``/``-q`` that give a process the log level this one runs at (set up by the
+    command line's ``main()``): the canflock loggers' level, and -vv where every library
+    logs at DEBUG too. None at the default level (INFO), and where no ``main()`` set one (a
+    library caller: its children log as a command line would by default)."""
+    level = logging.getLogger("canflock").level
+    if level == logging.NOTSET:
+        return []
+    if logging.getLogger().level == logging.DEBUG:
+        return ["-vv"]
+    if level <= logging.DEBUG:
+        return ["-v"]
+    quiet = {logging.WARNING: "-q", logging.ERROR: "-qq"}
+    return [quiet.get(level, "-qqq")] if level > logging.INFO else []
+
+
 class Launcher:
     """Starts ``canflock <argv>`` processes in ``mode`` (see the module docstring)."""
 
@@ -85,14 +102,16 @@ class Launcher:
         self, argv: list[str], log: IO[bytes], env: Mapping[str, str] | None = None
     ) -> NodeProcess:
         """Start ``canflock <argv>``, stdout and stderr appended to ``log`` (a file opened by
-        name), with the environment ``env`` (default: this process's, as it is now)."""
+        name), with the environment ``env`` (default: this process's, as it is now), at this
+        process's log level (``verbosity_flags``)."""
+        argv = [*verbosity_flags(), *argv]
         if self.mode == "exec":
             return subprocess.Popen(command(argv), stdout=log, stderr=subprocess.STDOUT, env=env)
         log.flush()
         proc = self._ctx.Process(
             target=_child,
             args=(argv, str(log.name), dict(os.environ if env is None else env)),
-            name=shlex.join(argv[:1]),
+            name=next(a for a in argv if not a.startswith("-")),
             daemon=True,  # the caller's exit terminates what it left running
         )
         with _main_left_alone():

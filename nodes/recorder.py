@@ -46,6 +46,7 @@ import argparse
 import collections
 import contextlib
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -78,6 +79,7 @@ from canflock.recording.layout import (
 )
 from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
 
+log = logging.getLogger(__name__)
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
 STOP_POLL_S = 0.05  # run() looks at its stop this often between flushes
 MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
@@ -591,12 +593,12 @@ def rig_config(session: zenoh.Session, rig: str, timeout_s: float) -> tuple[int,
         return parsed.scenario.n, parsed.scenario.metrics.sync_reading
     raise RecorderSetupError(
         f"no answer on {key} within {timeout_s:g} s: is the bridge running? "
-        "(or give --followers N or --scenario FILE)"
+        "(or give --followers N or a SCENARIO)"
     )
 
 
 def _rig_shape(args: argparse.Namespace, session: zenoh.Session | None) -> tuple[int, str]:
-    """(n, reading) from --scenario, else --followers/--reading, else the bridge's config."""
+    """(n, reading) from SCENARIO, else --followers/--reading, else the bridge's config."""
     if args.scenario:
         from canflock.rig import scenario_file
 
@@ -689,12 +691,7 @@ def _recorder(args: argparse.Namespace, session: Any, shape: tuple[int, str] | N
     where = " and ".join(
         x for x in (str(args.out) if args.out else "", recorder.viewer_url or "") if x
     )
-    print(
-        f"canflock record: recording {recorder.prefix}** ({n} followers, reading "
-        f"{reading}) to {where}",
-        file=sys.stderr,
-        flush=True,
-    )
+    log.info("recording %s** (%d followers, reading %s) to %s", recorder.prefix, n, reading, where)
     return recorder
 
 
@@ -708,13 +705,12 @@ def _record(
         return recorder.run(stop, args.duration)
     except Exception as exc:  # the file is closed by run(); say what broke, in one line
         if args.out is not None and disk_full(args.out.parent):
-            print(
-                f"canflock record: the disk under {args.out} is full (No space left on "
-                "device): recording stopped; the file reads up to the last chunk written",
-                file=sys.stderr,
-            )
+            log.error(
+                "the disk under %s is full (No space left on device): recording stopped; the "
+                "file reads up to the last chunk written", args.out,
+            )  # fmt: skip
         else:
-            print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            log.error("failed: %s: %s", type(exc).__name__, exc)
         return None
     finally:
         with contextlib.suppress(Exception):
@@ -726,11 +722,9 @@ def _report(stats: dict[str, Any], prefix: str) -> None:
     print(json.dumps(stats), flush=True)
     dropped = stats["duplicates"] + stats["out_of_order"]
     bad = stats["malformed"] + stats["mismatched"]
-    print(
-        f"canflock record: {stats['logged']} samples logged, {stats['gaps']} gaps "
-        f"({stats['missed']} missed), {dropped} dropped, {bad} malformed, "
-        f"{stats['unknown_key']} on unknown keys",
-        file=sys.stderr,
-    )
+    log.info(
+        "%d samples logged, %d gaps (%d missed), %d dropped, %d malformed, %d on unknown keys",
+        stats["logged"], stats["gaps"], stats["missed"], dropped, bad, stats["unknown_key"],
+    )  # fmt: skip
     if stats["received"] == 0:
-        print(f"canflock record: warning: nothing arrived on {prefix}**", file=sys.stderr)
+        log.warning("nothing arrived on %s**", prefix)

@@ -4,11 +4,13 @@ without a configuration file, never multicast scouting) until SIGINT or SIGTERM.
 
 from __future__ import annotations
 
-import sys
+import logging
 from collections.abc import Sequence
 
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.stop import Stop
+
+log = logging.getLogger(__name__)
 
 POLL_S = 0.1  # how often the router looks at its stop flag
 
@@ -27,8 +29,7 @@ def run_router(
     clock = clock or WallClock(spin_s=0.0)
     session = open_session("router", connect, listen, config_file)
     stop = Stop().install()
-    print(f"canflock zenoh-router: listening on {where} (zid {session.zid()})", file=sys.stderr,
-          flush=True)  # fmt: skip
+    log.info("listening on %s (zid %s)", where, session.zid())
     try:
         while not stop():
             clock.sleep_until(clock.now() + POLL_S)

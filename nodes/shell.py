@@ -13,7 +13,7 @@ for every node:
 3. put the node on the bus's shared clock (``realtime_clock``), under SCHED_FIFO where the
    rig asks for it and the system allows it;
 4. build the node, then announce it on zenoh (its liveliness token ``canflock/<rig>/nodes/
-   <name>``: on its own session, or on a client session of ``--zenoh`` endpoints);
+   <name>``: on its own session, or on a client session of ``--connect`` endpoints);
 5. run it: ticks on its grid (``run_realtime``) until it is done or stopped, or its own loop;
 6. close the bus and zenoh, save its statistics and samples into the run folder
    (``canflock.nodes.runfolder``) and print its summary line; exit 0, or 1 when the outputs
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
@@ -42,6 +42,8 @@ from canflock.nodes.stop import Stop
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import monotonic_offset
 from canflock.sim_bus.url import BusUnavailableError, BusUrlError, open_bus
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from canflock.nodes.presence import Presence
@@ -190,7 +192,7 @@ def _run(proc: Process, build: Callable[[Process], N], loop: Callable[[N, Proces
         _shutdown(proc, presence)
     summary = stats.summary() if stats is not None else None
     wrote = save_outputs(proc.args.out, proc.name, node.statistics(summary), node.arrays())
-    print(node.report(stats), file=sys.stderr)
+    log.info("%s", node.report(stats))
     return 0 if wrote else 1
 
 
@@ -209,13 +211,13 @@ def _open_session(spec: ZenohSession | None) -> Any:
 
 def _announce(proc: Process) -> Presence:
     """The node's presence: its token on its own session, or on a client session of the
-    --zenoh endpoints (none: no presence)."""
+    --connect endpoints (none: no presence)."""
     from canflock.nodes.presence import Presence
 
     args = proc.args
     if proc.session is not None:
         return Presence.on(proc.session, args.rig, proc.name)
-    return Presence(args.rig, proc.name, args.zenoh, args.zenoh_config)
+    return Presence(args.rig, proc.name, args.connect, args.zenoh_config)
 
 
 def _shutdown(proc: Process, presence: Presence | None) -> None:

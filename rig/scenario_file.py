@@ -419,12 +419,13 @@ def load_rig(source: str, overrides: list[str] | None = None) -> Rig:
 
 def scale_followers(data: dict[str, Any], n: int) -> dict[str, Any]:
     """Parsed TOML with ``n`` followers: Table 1's M1..M4 and the paper's initial angles,
-    repeated (``canflock demo --motors N``); explicit [[motors]] and initial values repeat too."""
+    repeated (``canflock demo --followers N``); explicit [[motors]] and initial values repeat
+    too."""
     from canflock.control.plants import TABLE1
     from canflock.control.scenario import PAPER_THETA0
 
     if n < 1:
-        raise ScenarioFileError("--motors", "", f"needs at least 1 follower (got {n})")
+        raise ScenarioFileError("--followers", "", f"needs at least 1 follower (got {n})")
     out = copy.deepcopy(data)
     motors = out.get("motors") or [
         {k: getattr(m, k) for k in ("name", "R_ohm", "km_nm_a", "ce_v_s", "J_kgm2", "ku")}

@@ -71,10 +71,10 @@ def check_nothing_left(tmp: Path, absent: Sequence[str]) -> None:
 PROCESS_CASES: list[tuple[str, list[str], list[str], list[str]]] = [
     ("demo-duration-negative", ["demo", "--duration", "-1", "--out", "{t}/run"], ["--duration"], ["run"]),
     ("demo-duration-type", ["demo", "--duration", "abc", "--out", "{t}/run"], ["--duration"], ["run"]),
-    ("demo-motors-beyond-dbc", ["demo", "--motors", "17", "--out", "{t}/run"], ["motors", "17"], ["run"]),
+    ("demo-followers-beyond-dbc", ["demo", "--followers", "17", "--out", "{t}/run"], ["motors", "17"], ["run"]),
     ("demo-out-is-file", ["demo", "--out", "{t}/file"], ["--out", "file"], []),
     ("demo-unknown-scenario", ["demo", "{t}/missing.toml", "--out", "{t}/run"], ["missing.toml"], ["run"]),
-    ("demo-motors-zero", ["demo", "--motors", "0", "--out", "{t}/run"], ["--motors"], ["run"]),
+    ("demo-followers-zero", ["demo", "--followers", "0", "--out", "{t}/run"], ["--followers"], ["run"]),
     ("demo-bad-bus", ["demo", "--bus", "nope:x", "--out", "{t}/run"], ["--bus", "nope"], ["run"]),
     ("demo-bus-url-in-file", ["demo", "{t}/bad-url.toml", "--out", "{t}/run"], ["bus.url"], ["run"]),
     ("demo-out-under-file", ["demo", "--out", "{t}/file/run"], ["--out", "file"], ["file/run"]),

@@ -35,7 +35,7 @@ trap cleanup EXIT INT TERM
 "${NETNS[@]}" up "$SFX" r a b c >"$OUT/netns.json"
 echo "namespaces r-$SFX a-$SFX b-$SFX c-$SFX (layout in $OUT/netns.json)"
 
-# a 2-follower set-a (like `canflock demo --motors 2`), long enough for SECONDS_RUN
+# a 2-follower set-a (like `canflock demo --followers 2`), long enough for SECONDS_RUN
 "$PY" - "$OUT/scenario.toml" <<'EOF'
 import sys, tomli_w
 from canflock.rig import scenario_file
@@ -63,22 +63,22 @@ start() {
 declare -A ROUTER=([a]=10.77.1.1 [b]=10.77.2.1 [c]=10.77.3.1)
 
 start router r zenoh-router --zenoh-config "$OUT/router.json5"
-for h in a b c; do start "bus-$h" "$h" bus serve "$h" --scenario "$SCEN" --quiet; done
+for h in a b c; do start "bus-$h" "$h" bus serve "$h" "$SCEN" --quiet; done
 for h in a b c; do
     until [ -S "$OUT/run-$h/$h.sock" ]; do sleep 0.1; done
 done
 for h in a b c; do
-    start "gateway-$h" "$h" gateway --bus "simbus:$h" --segment "$h" --scenario "$SCEN" \
+    start "gateway-$h" "$h" gateway "$SCEN" --bus "simbus:$h" --segment "$h" \
         --rig "$RIG" --connect "tcp/${ROUTER[$h]}:$PORT"
 done
 ZC=(--rig "$RIG" --connect "tcp/${ROUTER[c]}:$PORT")
 start bridge c bridge "$SCEN" --bus simbus:c "${ZC[@]}"
-start record c record "${ZC[@]}" --scenario "$SCEN" --out "$OUT/rig.rrd"
+start record c record "$SCEN" "${ZC[@]}" --out "$OUT/rig.rrd"
 for n in 1 2; do start "motor-$n" b motor "$SCEN" --id "$n" --bus simbus:b --out "$OUT/b"; done
 start leader a leader "$SCEN" --bus simbus:a --out "$OUT/a"
 echo "supervise on A for $SECONDS_RUN s (cut B: ${NETNS[*]} link b-$SFX to-r down)"
 CANFLOCK_RUN_DIR=$OUT/run-a "${NETNS[@]}" exec "a-$SFX" -- "$PY" -m canflock.cli \
-    supervise "$SCEN" --bus simbus:a --rig "$RIG" --zenoh "tcp/${ROUTER[a]}:$PORT" \
+    supervise "$SCEN" --bus simbus:a --rig "$RIG" --connect "tcp/${ROUTER[a]}:$PORT" \
     --wait-for bridge --wait-for recorder --duration "$SECONDS_RUN" || true
 sleep 2  # the nodes end on STOP and write their outputs; then cleanup stops the services
 echo "recording $OUT/rig.rrd, follower samples $OUT/b/motor-{1,2}.{json,npz}, logs $OUT/logs"

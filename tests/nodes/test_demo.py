@@ -250,7 +250,7 @@ def last_emcy_reasons(log: Path) -> dict[int, int]:
 def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path) -> None:
     # the run ends (SIGINT) once both followers' last EMCY is the reference timeout of their
     # safe stop, as the bus log shows: no reference comes after that. 60 s is a hang guard
-    proc = start_demo(tmp_path, "set-a", "--duration", "60", "--no-zenoh", "--motors", "2", *RIG)
+    proc = start_demo(tmp_path, "set-a", "--duration", "60", "--no-zenoh", "--followers", "2", *RIG)
     pids = wait_started(tmp_path, proc)
     time.sleep(1.0)
     os.kill(pids["leader"], signal.SIGTERM)
@@ -286,7 +286,7 @@ def hostile_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path
     """The CAN rig alone (no zenoh services), 3 followers: a rogue node replays captured
     reference frames and sends CRC-corrupted copies, then follower 2 is killed (-9)."""
     out = tmp_path_factory.mktemp("hostile")
-    proc = start_demo(out, "set-a", "--duration", "3", "--no-zenoh", "--motors", "3", *RIG)
+    proc = start_demo(out, "set-a", "--duration", "3", "--no-zenoh", "--followers", "3", *RIG)
     try:
         pids = wait_started(out, proc)
         _inject(str(pids["bus"]).split(":", 1)[1], frames=20)
@@ -422,7 +422,7 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     """network.gateway_hop: the followers on a second simulated segment joined to the leader's
     by two gateways over zenoh; every reference they use crossed the hop."""
     proc = start_demo(
-        tmp_path, "set-a", "--duration", "3", "--motors", "1", "--set", "network.gateway_hop=true",
+        tmp_path, "set-a", "--duration", "3", "--followers", "1", "--set", "network.gateway_hop=true",
         "--no-screenshot", *RIG,
     )  # fmt: skip
     code, text = finish(proc)

@@ -213,16 +213,16 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
         cfg = _router_config(tmp_path / "router.json5", list(router_ip.values()))
         procs.start("router", "r", ["zenoh-router", "--zenoh-config", str(cfg)])
         for h in "abc":
-            procs.start(f"bus-{h}", h, ["bus", "serve", h, "--scenario", str(scen), "--quiet"],
+            procs.start(f"bus-{h}", h, ["bus", "serve", h, str(scen), "--quiet"],
                         run[h])  # fmt: skip
         for h in "abc":
             _wait_for_socket(run[h] / f"{h}.sock", procs)
         zc = {h: ["--rig", rig, "--connect", f"tcp/{router_ip[h]}:{PORT}"] for h in "abc"}
         for h in "abc":
-            procs.start(f"gateway-{h}", h, ["gateway", "--bus", f"simbus:{h}", "--segment", h,
-                                                "--scenario", str(scen), *zc[h]], run[h])  # fmt: skip
+            procs.start(f"gateway-{h}", h, ["gateway", str(scen), "--bus", f"simbus:{h}",
+                                                "--segment", h, *zc[h]], run[h])  # fmt: skip
         procs.start("bridge", "c", ["bridge", str(scen), "--bus", "simbus:c", *zc["c"]], run["c"])
-        procs.start("record", "c", ["record", *zc["c"], "--scenario", str(scen),
+        procs.start("record", "c", ["record", str(scen), *zc["c"],
                                     "--out", str(tmp_path / "rig.rrd")])  # fmt: skip
         for n in FOLLOWERS:
             procs.start(f"motor-{n}", "b", ["motor", str(scen), "--id", str(n), "--bus",
@@ -231,7 +231,7 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
                                     "--out", str(out["a"])], run["a"])  # fmt: skip
         procs.start("supervise", "a", [
             "supervise", str(scen), "--bus", "simbus:a", "--rig", rig,
-            "--zenoh", f"tcp/{router_ip['a']}:{PORT}", "--wait-for", "bridge",
+            "--connect", f"tcp/{router_ip['a']}:{PORT}", "--wait-for", "bridge",
             "--wait-for", "recorder", "--start-timeout", "120", "--status-every", "1",
         ], run["a"])  # fmt: skip
 

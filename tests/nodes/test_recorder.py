@@ -470,8 +470,8 @@ def test_unreachable_zenoh_exits_2_with_one_line(tmp_path: Path) -> None:
         (["--out", "{tmp}", "--followers", "4"], "it is a folder"),
         (["--out", "{tmp}/x.rrd", "--followers", "0"], "--followers"),
         (["--out", "{tmp}/x.rrd", "--followers", "4", "--flush", "0"], "--flush"),
-        (["--out", "{tmp}/x.rrd", "--scenario", "{tmp}/none.toml"], "no such file"),
-        (["--out", "{tmp}/x.rrd", "--scenario", "set-a", "--followers", "3"], "disagrees"),
+        (["--out", "{tmp}/x.rrd", "{tmp}/none.toml"], "no such file"),
+        (["--out", "{tmp}/x.rrd", "set-a", "--followers", "3"], "disagrees"),
         (["--out", "{tmp}/x.rrd", "--followers", "4", "--rig", "a/b"], "invalid rig"),
     ],
 )

@@ -121,7 +121,7 @@ class Nodes:
         self.scenario = tmp / "rig.toml"
         self.scenario.write_text(tomli_w.dumps(scenario_file.scale_followers(data, 2)))
         scen = str(self.scenario)
-        self.broker = self._start("broker", "bus", "serve", "sv", "--scenario", scen, "--quiet")
+        self.broker = self._start("broker", "bus", "serve", "sv", scen, "--quiet")
         common = (scen, "--bus", self.bus, "--out", str(self.out))
         self.nodes = {"leader": self._start("leader", "leader", *common)}
         for i in motors:
@@ -230,7 +230,7 @@ def test_a_bad_scenario_or_option_is_exit_2(
         ([str(bad)], "network.heartbeat_ms"),
         (["set-a", "--duration", "-1"], "--duration"),
         (["set-a", "--bus", "nosuch:x"], "nosuch"),
-        (["set-a", "--wait-for", "recorder"], "--zenoh"),
+        (["set-a", "--wait-for", "recorder"], "--connect"),
     ]
     for argv, why in cases:  # in-process: they stop before a bus or zenoh is opened
         assert main(["supervise", *argv]) == 2, argv

@@ -268,11 +268,11 @@ def test_bridge_and_recorder_run_over_mutual_tls(router: Router, tmp_path: Path)
     procs = Procs(logs, {**os.environ, "CANFLOCK_RUN_DIR": str(run_dir)})
     bus = f"simbus:{RIG}"
     try:
-        procs.start("bus", "bus", "serve", RIG, "--scenario", str(scen), "--quiet")
+        procs.start("bus", "bus", "serve", RIG, str(scen), "--quiet")
         procs.wait_for("the bus socket", (run_dir / f"{RIG}.sock").exists, ("bus",), 60)
         procs.start("bridge", "bridge", str(scen), "--bus", bus, "--rig", RIG, "--rate", "50",
                     "--zenoh-config", str(bridge_cfg))  # fmt: skip
-        procs.start("record", "record", "--rig", RIG, "--scenario", str(scen), "--zenoh-config",
+        procs.start("record", "record", str(scen), "--rig", RIG, "--zenoh-config",
                     str(recorder_cfg), "--out", str(rrd), "--flush", "0.2")  # fmt: skip
         procs.wait_for("the recorder records", lambda: "recording canflock/" in procs.log("record"),
                        ("bridge", "record"), 60)  # fmt: skip

@@ -611,7 +611,7 @@ def test_cli_exit_codes(
     assert main(["experiment", str(path), "--out", str(out)]) == 0
     assert "8 of 8 runs" in capsys.readouterr().out
     assert main(["experiment", str(path), "--out", str(out)]) == 0  # all done: nothing runs
-    assert "resuming: 8 of 8" in capsys.readouterr().out
+    assert "resuming: 8 of 8" in capsys.readouterr().err
     assert main(["experiment", "report", str(out)]) == 0
     monkeypatch.setitem(em.MODE_FUNCTIONS, "virtual", Counting(interrupt_at=1))
     assert main(["experiment", str(path), "--out", str(out), "--fresh"]) == 130

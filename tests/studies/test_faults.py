@@ -248,7 +248,7 @@ def run_faults(out: Path, *only: str) -> tuple[subprocess.CompletedProcess[str],
     outcomes depend on neither; the whole campaign, at its own rate, runs in CI)."""
     args = [a for name in only for a in ("--only", name)]
     done = subprocess.run(
-        [*CLI, "faults", *args, "--rate", "250", "--motors", "1", "--out", str(out)],
+        [*CLI, "faults", *args, "--rate", "250", "--followers", "1", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=600,

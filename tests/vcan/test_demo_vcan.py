@@ -34,7 +34,7 @@ RATE = [
     "--set", "rates.control_hz=100",
     "--set", "network.start_timeout_s=400",
     "--set", "network.extrapolate_s=0.5",  # emulation stalls a process for whole periods
-    "--motors", "2",  # under emulation a tick costs ~25x the host's: 2 followers keep 100 Hz
+    "--followers", "2",  # under emulation a tick costs ~25x the host's: 2 followers keep 100 Hz
 ]  # fmt: skip
 FOLLOWERS = (1, 2)
 BAD_CRC = 20
