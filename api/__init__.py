@@ -41,14 +41,13 @@ from canflock.control.scenario import Scenario
 from canflock.control.simulate import Trajectory
 from canflock.control.simulate import simulate as _simulate
 from canflock.nodes.demo import DemoResult
-from canflock.recording.read import Recording, RecordingError
-from canflock.recording.read import read as _read_recording
 from canflock.rig import scenario_file
 from canflock.rig.rig import Rig
 from canflock.rig.scenario_file import ScenarioFileError
 from canflock.rig.sweep import SweepError
 
 if TYPE_CHECKING:
+    from canflock.recording.read import Recording, RecordingError
     from canflock.studies.experiments.run import Outcome
 
 __all__ = [
@@ -193,5 +192,18 @@ def read_run(folder: Path) -> RunData:
 
 def read_recording(path: Path) -> Recording:
     """A recording (.rrd, e.g. a run's demo.rrd) as numpy arrays per entity path; also reads
-    one cut short. RecordingError when it cannot be read."""
-    return _read_recording(Path(path))
+    one cut short. RecordingError when it cannot be read. Needs the rerun extra
+    (``canflock[rerun]``: pyarrow)."""
+    from canflock.recording.read import read
+
+    return read(Path(path))
+
+
+def __getattr__(name: str) -> Any:
+    """``Recording`` and ``RecordingError``, imported when first asked for: reading a
+    recording needs the rerun extra (pyarrow), the rest of the API does not."""
+    if name in ("Recording", "RecordingError"):
+        from canflock.recording import read
+
+        return getattr(read, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

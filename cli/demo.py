@@ -97,6 +97,7 @@ def _run(args: argparse.Namespace) -> int:
         check_plugins,
         fail_usage,
     )
+    from canflock.cli.extras import require
     from canflock.rig import scenario_file
 
     console = Console(stderr=True)
@@ -117,6 +118,8 @@ def _run(args: argparse.Namespace) -> int:
                 "network.gateway_hop: the followers' segment is joined over zenoh by gateways "
                 "on the simulated bus: drop --no-zenoh and --bus"
             )
+        if not args.no_zenoh:  # the bridge and the recorder
+            require("demo", "zenoh", "rerun", instead="or only the CAN rig: --no-zenoh")
         if args.view is not None:
             _check_view(args)
         if args.bus is not None:

@@ -127,6 +127,7 @@ def _report(out: Path) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.cli.common import UsageError, check_output_dir, progress_bar
+    from canflock.cli.extras import require
     from canflock.nodes.stop import Stop
     from canflock.rig.sweep import SweepError
     from canflock.studies.experiments.modes import NO_VCAN, ModeUnavailable
@@ -157,6 +158,9 @@ def _run(args: argparse.Namespace) -> int:
             f"{sweep.name}: {len(plan.points)} points, {len(runs)} runs ({', '.join(sweep.modes)})"
         )
         return 0
+    require("experiment's plots", "plot")
+    if args.rrd_per_point:
+        require("experiment --rrd", "rerun")
     check_output_dir(out, "--out")
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -53,6 +53,7 @@ RATE_HZ = 500.0
 
 def _run(args: argparse.Namespace) -> int:
     from canflock.cli.common import UsageError, fail_usage
+    from canflock.cli.extras import require
     from canflock.rig import scenario_file
     from canflock.studies.faults.campaign import campaign, probe_tmpfs, select
     from canflock.studies.faults.run import run_campaign, write_results
@@ -80,6 +81,10 @@ def _run(args: argparse.Namespace) -> int:
         for f in faults:
             print(f"{f.name:18s} {f.title}")
         return 0
+    try:  # every fault's run has the bridge and the recorder
+        require("faults", "zenoh", "rerun")
+    except UsageError as exc:
+        return fail_usage(exc)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("runs") / f"faults-{stamp}"
     try:

@@ -66,7 +66,8 @@ def process_name(args: argparse.Namespace) -> str:
     command = getattr(args, "command", None)
     if command == "motor" and getattr(args, "id", None) is not None:
         return f"canflock motor-{args.id}"
-    return f"canflock {command}" if command else "canflock"
+    verb = getattr(args, "verb", None)  # bus serve, scenario check, ...
+    return " ".join(["canflock", *(w for w in (command, verb) if w)])
 
 
 def configure(verbosity: int, name: str) -> None:

@@ -98,7 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from canflock.cli import logs
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(_command(argv))
+    command = _command(argv)
+    parser = build_parser(command)
     try:
         try:
             args = parser.parse_args(argv)
@@ -114,6 +115,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return _closed_pipe()
+    except ModuleNotFoundError as exc:  # an optional library (an extra) is not installed
+        from canflock.cli.extras import message, missing_extra
+
+        extra = missing_extra(exc)
+        if extra is None:
+            raise
+        print(f"canflock: {message(command or 'this command', extra)}", file=sys.stderr)
+        return 2
     return code
 
 

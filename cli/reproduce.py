@@ -39,10 +39,15 @@ def run(args: argparse.Namespace) -> int:
         fail_usage,
         progress_bar,
     )
+    from canflock.cli.extras import require
     from canflock.studies.reproduce.runs import plan, reproduce
 
     out: Path = args.out
     try:
+        if not args.no_figures:
+            require("reproduce's figures", "plot", instead="or leave them out: --no-figures")
+        if not args.no_recording:
+            require("reproduce's recording", "rerun", instead="or leave it out: --no-recording")
         check_output_dir(out, "--out")
         out.mkdir(parents=True, exist_ok=True)
     except UsageError as exc:

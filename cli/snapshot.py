@@ -56,6 +56,8 @@ def add_snapshot_args(p: argparse.ArgumentParser) -> None:
 
 def run_snapshot(args: argparse.Namespace) -> int:
     """Exit 0 with the PNG written, 1 if rendering failed or timed out, 2 on bad input."""
+    from canflock.cli.extras import message
+
     rrd, png = args.rrd, args.png
     problem = _problem(args)
     if problem is None and args.renderer == "viewer":
@@ -64,7 +66,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         if rerun_binary() is None:
             problem = (
                 "the rerun viewer binary is missing (not next to this Python, not on PATH): "
-                "pip install rerun-sdk==0.41.0"
+                "pip install 'canflock[rerun]'"
             )
     if problem is not None:
         print(f"canflock: {problem}", file=sys.stderr)
@@ -74,11 +76,8 @@ def run_snapshot(args: argparse.Namespace) -> int:
     except SnapshotError as exc:
         print(f"canflock snapshot: {exc}", file=sys.stderr)
         return 1
-    except ImportError as exc:
-        print(
-            f"canflock: the rerun SDK is missing ({exc}): pip install rerun-sdk==0.41.0",
-            file=sys.stderr,
-        )
+    except ModuleNotFoundError as exc:
+        print(f"canflock: {message('snapshot', _extra(exc))}", file=sys.stderr)
         return 2
     logging.getLogger(__name__).info("%s (%s)", png, shot.describe())
     return 0
@@ -101,13 +100,22 @@ def _problem(args: argparse.Namespace) -> str | None:
         return f"cannot write {png}: no folder {png.parent}"
     try:
         from canflock.recording.read import RecordingError, check_header
-    except ImportError as exc:
-        return f"the rerun SDK or pyarrow is missing ({exc}): pip install rerun-sdk==0.41.0"
+    except ModuleNotFoundError as exc:
+        from canflock.cli.extras import message
+
+        return message("snapshot", _extra(exc))
     try:
         check_header(rrd)
     except RecordingError as exc:
         return str(exc)
     return None
+
+
+def _extra(exc: ModuleNotFoundError) -> str:
+    """The extra of a missing library (rerun's, unless it is another one's)."""
+    from canflock.cli.extras import missing_extra
+
+    return missing_extra(exc) or "rerun"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

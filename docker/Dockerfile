@@ -18,11 +18,14 @@ ENV VIRTUAL_ENV=/opt/canflock \
     CANFLOCK_RUN_DIR=/run/canflock
 
 WORKDIR /src
-# the dependencies first (their own layer: a change of the code does not download them again)
+# the dependencies first (their own layer: a change of the code does not download them again),
+# the extras too (canflock[all]): the image runs every node
 COPY pyproject.toml README.md LICENSE ./
 RUN python3 -m venv /opt/canflock \
     && python3 -c "import tomllib; d = tomllib.load(open('pyproject.toml', 'rb')); \
-print('\n'.join([*d['build-system']['requires'], *d['project']['dependencies']]))" \
+x = d['project']['optional-dependencies']; \
+print('\n'.join([*d['build-system']['requires'], *d['project']['dependencies'], \
+*x['zenoh'], *x['rerun'], *x['plot']]))" \
         > /tmp/requirements.txt \
     && pip install --progress-bar off -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt

@@ -21,7 +21,10 @@ import sys
 
 
 def _preload() -> None:
-    import zenoh  # noqa: F401  (no thread until a session opens)
+    import importlib.util
+
+    if importlib.util.find_spec("zenoh") is not None:  # the zenoh extra, where installed
+        import zenoh  # noqa: F401  (no thread until a session opens)
 
     import canflock.nodes.bridge
     import canflock.nodes.broker

@@ -5,6 +5,9 @@ Without a configuration file a session listens on nothing or on explicit
 connects to the given endpoints, waiting for a router that is not up yet instead of failing.
 A standard zenoh JSON5 file (``--zenoh-config FILE`` or the ZENOH_CONFIG variable) takes over
 completely, for rigs spread over several machines (and TLS).
+
+zenoh is an optional dependency (``canflock[zenoh]``): it is imported where a session is
+configured or opened, so that the errors and helpers here import without it.
 """
 
 from __future__ import annotations
@@ -14,11 +17,12 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
-
-import zenoh
+from typing import TYPE_CHECKING, Literal
 
 from canflock.recording.viewer import free_port  # one helper for every loopback port
+
+if TYPE_CHECKING:
+    import zenoh
 
 Mode = Literal["client", "peer", "router"]
 ENV = "ZENOH_CONFIG"
@@ -52,6 +56,8 @@ def config(
 ) -> zenoh.Config:
     """A zenoh configuration: the file's (``config_file`` or $ZENOH_CONFIG) if there is one,
     else the safe defaults of the module docstring."""
+    import zenoh  # the zenoh extra (canflock[zenoh]): only where a session is opened
+
     path = config_file or os.environ.get(ENV)
     if path:
         try:
@@ -92,6 +98,8 @@ def open_session(
     config_file: str | Path | None = None,
 ) -> zenoh.Session:
     """Open a session (see ``config``); ZenohSetupError with one sentence on failure."""
+    import zenoh
+
     cfg = config(mode, connect, listen, config_file)
     try:
         return zenoh.open(cfg)

@@ -257,7 +257,7 @@ def take_snapshot(
     return Snapshot(PLOT, why)
 
 
-MISSING_VIEWER = "the rerun viewer binary is missing: pip install rerun-sdk==0.41.0"
+MISSING_VIEWER = "the rerun viewer binary is missing: pip install 'canflock[rerun]'"
 
 
 def plot_png(rrd: Path, window_size: str) -> bytes:

@@ -86,7 +86,7 @@ def spawn_viewer(timeout_s: float = 20.0) -> tuple[subprocess.Popen[bytes], str]
     session of its own, so it stays open after the recorder; (process, its URL)."""
     exe = rerun_binary()
     if exe is None:
-        raise ViewerError("no rerun binary found (pip install rerun-sdk==0.41.0)")
+        raise ViewerError("no rerun binary found (pip install 'canflock[rerun]')")
     check_display()
     port = free_port()
     cmd = [

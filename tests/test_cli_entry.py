@@ -75,7 +75,7 @@ def test_v_and_q_set_the_log_level_and_children_inherit_it(
     err = capsys.readouterr().err
     assert ("a note" in err) is (ours <= logging.WARNING)
     if ours in (logging.INFO, logging.WARNING):  # the short form: process name and level
-        assert err == "canflock scenario: warning: a note\n"
+        assert err == "canflock scenario check: warning: a note\n"
 
 
 def test_a_motor_logs_under_its_id() -> None:

@@ -199,3 +199,63 @@ def test_no_import_cycles() -> None:
 def test_the_cycle_finder_finds_cycles() -> None:
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+# --- optional libraries (the extras) ------------------------------------------------------
+
+#: the optional libraries, by top-level module (canflock.cli.extras.EXTRA_OF has their extras)
+OPTIONAL = {"zenoh", "rerun", "pyarrow", "matplotlib"}
+#: the packages a core install runs (simulator, scenarios, simulated bus): never any of them
+CORE = ("protocol", "control", "sim_bus", "rig")
+#: the modules that import an optional library as they load (themselves, or through another
+#: such module): only the commands that need the extra import them, inside their functions
+LOADS_AN_EXTRA = {
+    "canflock.nodes.recorder": "record and view (rerun, zenoh)",
+    "canflock.recording.read": "reading an .rrd back (pyarrow)",
+    "canflock.recording.plot": "an .rrd drawn with matplotlib (snapshot without a Vulkan GPU)",
+    "canflock.studies.reproduce.recording": "reproduce's recording.rrd (rerun)",
+    "canflock.studies.figures": "reproduce's figures (matplotlib)",
+    "canflock.studies.reproduce.figures": "reproduce's figures (matplotlib)",
+}
+
+
+def module_level_imports(path: Path) -> Iterator[str]:
+    """The modules a file imports as it loads: its top-level statements (and those under a
+    top-level try or if), not in functions and not under TYPE_CHECKING."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            todo += node.orelse
+        elif isinstance(node, ast.If | ast.Try):
+            todo += [*node.body, *node.orelse, *getattr(node, "finalbody", [])]
+            todo += [s for h in getattr(node, "handlers", []) for s in h.body]
+        elif isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            base = node.module or ""
+            yield base
+            yield from (f"{base}.{alias.name}" for alias in node.names)
+
+
+def test_the_core_packages_never_import_an_optional_library() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for package in CORE
+        for path in (ROOT / package).rglob("*.py")
+        for name in imports(path)
+        if name.split(".")[0] in OPTIONAL
+    ]
+    assert offenders == []
+
+
+def test_only_the_listed_modules_import_an_optional_library_as_they_load() -> None:
+    direct = {m: set(module_level_imports(p)) for m, p in MODULES.items()}
+    loads = {m for m, names in direct.items() if any(n.split(".")[0] in OPTIONAL for n in names)}
+    while True:  # and whoever imports one of those as it loads
+        more = {m for m, names in direct.items() if {ours(n) for n in names} & loads} - loads
+        if not more:
+            break
+        loads |= more
+    assert loads == set(LOADS_AN_EXTRA)
