@@ -16,6 +16,8 @@ class SetupError(Exception):
 
 
 def fail(exc: BaseException) -> int:
-    """Print ``canflock: <exc>`` on stderr; exit code 2."""
-    print(f"canflock: {exc}", file=sys.stderr)
+    """Print ``canflock: <exc>`` on stderr (each line so, when it holds several errors); exit
+    code 2."""
+    for line in str(exc).splitlines() or [""]:
+        print(f"canflock: {line}", file=sys.stderr)
     return 2

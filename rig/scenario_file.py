@@ -28,18 +28,24 @@ A scenario file has these tables (all optional; the defaults are the paper's rig
 
 Types are checked strictly (TOML integers are accepted where a float is expected, nothing else
 is converted), unknown keys are errors, and every constraint of the control core is checked
-before anything runs. Presets ship in ``canflock.rig.presets``.
+before anything runs. Every error of a file is reported at once, one line each (``source:
+key: reason``), an unknown key or value with "did you mean ...?" where one is close; the
+checks across tables (the control core's, the rig's) run once the tables themselves are right.
+Presets ship in ``canflock.rig.presets``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import datetime
+import difflib
 import functools
 import json
 import tomllib
-from collections.abc import Mapping
+import typing
+from collections.abc import Iterable, Iterator, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -66,13 +72,54 @@ SCENARIO_KEYS = ("name", "description", "duration_s", "seed")
 
 
 class ScenarioFileError(ValueError):
-    """A scenario that cannot be used: ``source: key: reason``."""
+    """A scenario that cannot be used: ``source: key: reason``; with several errors, one such
+    line each (``errors``; ``source``, ``key`` and ``reason`` are the first one's)."""
 
-    def __init__(self, source: str, key: str, reason: str) -> None:
-        super().__init__(f"{source}: {key}: {reason}" if key else f"{source}: {reason}")
+    def __init__(
+        self, source: str, key: str, reason: str, errors: Iterable[ScenarioFileError] = ()
+    ) -> None:
         self.source = source
         self.key = key
         self.reason = reason
+        self.errors: tuple[ScenarioFileError, ...] = tuple(errors) or (self,)
+        super().__init__("\n".join(e.line for e in self.errors) if errors else self.line)
+
+    @property
+    def line(self) -> str:
+        key, reason = self.key, self.reason
+        return f"{self.source}: {key}: {reason}" if key else f"{self.source}: {reason}"
+
+    @classmethod
+    def of(cls, errors: Iterable[ScenarioFileError]) -> ScenarioFileError:
+        """One error for them all (the only one, when there is one)."""
+        flat = [e for many in errors for e in many.errors]
+        if len(flat) == 1:
+            return flat[0]
+        return cls(flat[0].source, flat[0].key, flat[0].reason, flat)
+
+
+class _Errors:
+    """The errors of one file, collected table by table (``check``) and raised together."""
+
+    def __init__(self) -> None:
+        self.found: list[ScenarioFileError] = []
+
+    @contextlib.contextmanager
+    def check(self) -> Iterator[None]:
+        try:
+            yield
+        except ScenarioFileError as exc:
+            self.found.extend(exc.errors)
+
+    def raise_any(self) -> None:
+        if self.found:
+            raise ScenarioFileError.of(self.found)
+
+
+def did_you_mean(word: object, choices: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the choice closest to ``word``; "" if none is close."""
+    close = difflib.get_close_matches(str(word), list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def preset_names() -> list[str]:
@@ -152,20 +199,53 @@ def _validate(cls: Any, data: Any, label: str, key: str) -> Any:
     try:
         return _adapter(cls).validate_json(json.dumps(data), strict=True)
     except pydantic.ValidationError as exc:
-        err = exc.errors()[0]
-        inner = err.get("ctx", {}).get("error")
-        loc = ".".join(_loc(p) for p in err["loc"]).replace(".[", "[")
-        if isinstance(inner, ValueError) and hasattr(inner, "key") and hasattr(inner, "reason"):
-            where = ".".join(x for x in (key, loc, inner.key) if x)
-            raise ScenarioFileError(label, where, inner.reason) from None
-        msg = err["msg"]
-        if err["type"] == "unexpected_keyword_argument":
-            msg = "unknown key"
-        elif err["type"] == "missing_argument" or err["type"] == "missing":
-            msg = "missing (required)"
-        raise ScenarioFileError(label, ".".join(x for x in (key, loc) if x), msg) from None
+        errors = [_error(cls, err, data, label, key) for err in exc.errors()]
+        raise ScenarioFileError.of(errors) from None
     except (TypeError, ValueError) as exc:  # e.g. a TOML date where a number belongs
         raise ScenarioFileError(label, key, str(exc)) from None
+
+
+def _error(cls: Any, err: Any, data: Any, label: str, key: str) -> ScenarioFileError:
+    """One of pydantic's errors as ours: the key's path, and what is close to a misspelling."""
+    inner = err.get("ctx", {}).get("error")
+    loc = ".".join(_loc(p) for p in err["loc"]).replace(".[", "[")
+    if isinstance(inner, ValueError) and hasattr(inner, "key") and hasattr(inner, "reason"):
+        return ScenarioFileError(
+            label, ".".join(x for x in (key, loc, inner.key) if x), inner.reason
+        )
+    msg = err["msg"]
+    if err["type"] == "unexpected_keyword_argument":
+        msg = "unknown key" + did_you_mean(err["loc"][-1], _keys_at(cls, err["loc"][:-1]))
+    elif err["type"] == "missing_argument" or err["type"] == "missing":
+        msg = "missing (required)"
+    elif err["type"] == "literal_error":
+        expected = [x.strip(" '") for x in err["ctx"]["expected"].replace(" or ", ", ").split(",")]
+        msg = f"{msg}{did_you_mean(err.get('input'), expected)}"
+    return ScenarioFileError(label, ".".join(x for x in (key, loc) if x), msg)
+
+
+def _keys_at(cls: Any, loc: tuple[Any, ...]) -> list[str]:
+    """The keys the table at ``loc`` inside ``cls`` takes ([] where that is not a dataclass)."""
+    tp = cls
+    for part in loc:
+        tp = _table_type(tp)
+        if isinstance(part, int):
+            continue
+        if not dataclasses.is_dataclass(tp):
+            return []
+        tp = typing.get_type_hints(tp).get(part)
+    tp = _table_type(tp)
+    return [f.name for f in dataclasses.fields(tp)] if dataclasses.is_dataclass(tp) else []
+
+
+def _table_type(tp: Any) -> Any:
+    """The dataclass behind an annotation: X of ``X | None``, ``tuple[X, ...]``, ``Annotated``."""
+    for _ in range(4):
+        args = [a for a in typing.get_args(tp) if a is not type(None) and a is not Ellipsis]
+        if dataclasses.is_dataclass(tp) or not args:
+            return tp
+        tp = next((a for a in args if dataclasses.is_dataclass(a)), args[0])
+    return tp
 
 
 def _reject_datetimes(data: Any, label: str, key: str) -> None:
@@ -199,7 +279,10 @@ def _kind(
         )
     if kind not in registry:
         raise ScenarioFileError(
-            label, f"{key}.kind", f"unknown kind {kind!r} (choose from {', '.join(registry)})"
+            label,
+            f"{key}.kind",
+            f"unknown kind {kind!r} (choose from {', '.join(registry)})"
+            + did_you_mean(kind, registry),
         )
     return _validate(registry[kind], table, label, key)
 
@@ -217,7 +300,8 @@ def _plugin_table(
     try:
         plugin = registry.resolve(kind)
     except plugins.PluginError as exc:
-        raise ScenarioFileError(label, f"{key}.kind", str(exc)) from None
+        hint = "" if ":" in kind else did_you_mean(kind, registry.builtin)
+        raise ScenarioFileError(label, f"{key}.kind", f"{exc}{hint}") from None
     names = {f.name for f in dataclasses.fields(plugin.params)}
     values = table if "kind" in names else {k: v for k, v in table.items() if k != "kind"}
     return _validate(plugin.params, values, label, key)
@@ -235,58 +319,74 @@ def _list(data: Any, label: str, key: str) -> list[Any]:
 
 
 def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
-    """The control Scenario of parsed TOML (without ``extends``)."""
+    """The control Scenario of parsed TOML (without ``extends``); ScenarioFileError with every
+    error of its tables."""
+    errors = _Errors()
     for key in data:
         if key not in SECTIONS:
-            raise ScenarioFileError(
+            errors.found.append(ScenarioFileError(
                 label, key, f"unknown section (known: {', '.join(SECTIONS[1:])})"
-            )
+                + did_you_mean(key, SECTIONS[1:]),
+            ))  # fmt: skip
     fields: dict[str, Any] = {}
-    meta = data.get("scenario", {})
-    if not isinstance(meta, dict):
-        raise ScenarioFileError(label, "scenario", "must be a table")
-    for key, value in meta.items():
-        if key not in SCENARIO_KEYS:
-            raise ScenarioFileError(label, f"scenario.{key}", "unknown key")
-        types = {"name": str, "description": str, "duration_s": float, "seed": int}
-        fields[key] = _validate(types[key], value, label, f"scenario.{key}")
-    if "motors" in data:
-        fields["motors"] = _validate(tuple[MotorParams, ...], data["motors"], label, "motors")
+    with errors.check():
+        _scenario_table(data.get("scenario", {}), label, fields, errors)
     simple = {
-        "topology": Topology, "rates": Rates, "initial": Initial,
-        "metrics": MetricsConfig,
+        "motors": tuple[MotorParams, ...], "topology": Topology, "rates": Rates,
+        "initial": Initial, "metrics": MetricsConfig,
     }  # fmt: skip
     for key, cls in simple.items():
         if key in data:
-            fields[key] = _validate(cls, data[key], label, key)
-    if "plant" in data:
-        fields["plant"] = _plugin_table(data["plant"], plugins.PLANTS, label, "plant", "dc_motor")
-    if "variation" in data:
-        var = data["variation"]
-        if not isinstance(var, dict):
-            raise ScenarioFileError(label, "variation", "must be a table")
-        comps = [
-            _kind(c, COMPONENTS, label, f"variation.components[{k}]", None)
-            for k, c in enumerate(_list(var.get("components", []), label, "variation.components"))
-        ]
-        rest = {k: v for k, v in var.items() if k != "components"}
-        base = _validate(Variation, rest, label, "variation")
-        fields["variation"] = Variation(reading=base.reading, components=tuple(comps))
-    if "load" in data:
-        fields["load"] = tuple(
-            _kind(x, LOADS, label, f"load[{k}]", None)
-            for k, x in enumerate(_list(data["load"], label, "load"))
-        )
-    if "reference" in data:
-        fields["reference"] = _plugin_table(
-            data["reference"], plugins.REFERENCES, label, "reference", "sine"
-        )
-    if "controller" in data:
-        fields["controller"] = _controller(data["controller"], label, "controller")
+            with errors.check():
+                fields[key] = _validate(cls, data[key], label, key)
+    tables: dict[str, Any] = {
+        "plant": lambda t: _plugin_table(t, plugins.PLANTS, label, "plant", "dc_motor"),
+        "variation": lambda t: _variation(t, label, errors),
+        "load": lambda t: _loads(t, label, errors),
+        "reference": lambda t: _plugin_table(t, plugins.REFERENCES, label, "reference", "sine"),
+        "controller": lambda t: _controller(t, label, "controller"),
+    }
+    for key, table in tables.items():
+        if key in data:
+            with errors.check():
+                fields[key] = table(data[key])
+    errors.raise_any()  # the checks across tables need every table right
     try:
         return Scenario(**fields)
     except ParamError as exc:
         raise ScenarioFileError(label, exc.key, exc.reason) from None
+
+
+def _scenario_table(meta: Any, label: str, fields: dict[str, Any], errors: _Errors) -> None:
+    if not isinstance(meta, dict):
+        raise ScenarioFileError(label, "scenario", "must be a table")
+    types = {"name": str, "description": str, "duration_s": float, "seed": int}
+    for key, value in meta.items():
+        with errors.check():
+            if key not in SCENARIO_KEYS:
+                hint = did_you_mean(key, SCENARIO_KEYS)
+                raise ScenarioFileError(label, f"scenario.{key}", "unknown key" + hint)
+            fields[key] = _validate(types[key], value, label, f"scenario.{key}")
+
+
+def _variation(var: Any, label: str, errors: _Errors) -> Variation:
+    if not isinstance(var, dict):
+        raise ScenarioFileError(label, "variation", "must be a table")
+    comps = []
+    for k, c in enumerate(_list(var.get("components", []), label, "variation.components")):
+        with errors.check():
+            comps.append(_kind(c, COMPONENTS, label, f"variation.components[{k}]", None))
+    rest = {k: v for k, v in var.items() if k != "components"}
+    base = _validate(Variation, rest, label, "variation")
+    return Variation(reading=base.reading, components=tuple(comps))
+
+
+def _loads(table: Any, label: str, errors: _Errors) -> tuple[Any, ...]:
+    out = []
+    for k, x in enumerate(_list(table, label, "load")):
+        with errors.check():
+            out.append(_kind(x, LOADS, label, f"load[{k}]", None))
+    return tuple(out)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -377,11 +477,26 @@ def load(source: str, overrides: list[str] | None = None) -> Scenario:
 
 
 def rig_from_dict(data: Mapping[str, Any], label: str = "scenario") -> Rig:
-    """The whole Rig of parsed TOML: the scenario, its [bus] and [network] tables."""
-    scenario = from_dict(data, label)
-    bus = _validate(BusConfig, data["bus"], label, "bus") if "bus" in data else BusConfig()
-    net = _validate(Network, data["network"], label, "network") if "network" in data else Network()
-    leader = _leader(data.get("leader", {}), label)
+    """The whole Rig of parsed TOML: the scenario, its [bus] and [network] tables;
+    ScenarioFileError with every error of every table."""
+    errors = _Errors()
+    parts: dict[str, Any] = {}
+    with errors.check():
+        parts["scenario"] = from_dict(data, label)
+    with errors.check():
+        parts["bus"] = (
+            _validate(BusConfig, data["bus"], label, "bus") if "bus" in data else BusConfig()
+        )
+    with errors.check():
+        parts["net"] = (
+            _validate(Network, data["network"], label, "network")
+            if "network" in data
+            else Network()
+        )
+    with errors.check():
+        parts["leader"] = _leader(data.get("leader", {}), label)
+    errors.raise_any()
+    scenario, bus, net, leader = parts["scenario"], parts["bus"], parts["net"], parts["leader"]
     try:
         return Rig(scenario, bus, net, leader)
     except NetworkError as exc:
@@ -402,7 +517,8 @@ def _leader(table: Any, label: str) -> Leader:
         elif key == "theta0_rad":
             fields[key] = _validate(float, value, label, "leader.theta0_rad")
         else:
-            raise ScenarioFileError(label, f"leader.{key}", "unknown key")
+            hint = did_you_mean(key, ("controller", "motor", "kind", "theta0_rad"))
+            raise ScenarioFileError(label, f"leader.{key}", "unknown key" + hint)
     try:
         return Leader(**fields)
     except NetworkError as exc:

@@ -68,6 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from canflock.rig import scenario_file
+from canflock.rig.scenario_file import did_you_mean
 
 MODES = ("virtual", "realtime", "vcan")
 MEASURED = ("realtime", "vcan")  # modes on the real clock: sequential, loop lateness measured
@@ -257,7 +258,8 @@ class _Fields:
         self.label, self.raw = label, raw
         for key in raw:
             if key not in TOP_KEYS:
-                raise SweepError(label, key, f"unknown key (known: {', '.join(TOP_KEYS)})")
+                hint = did_you_mean(key, TOP_KEYS)
+                raise SweepError(label, key, f"unknown key (known: {', '.join(TOP_KEYS)}){hint}")
 
     def get(self, key: str, kind: type | tuple[type, ...], default: Any, what: str) -> Any:
         value = self.raw.get(key, default)
@@ -348,7 +350,10 @@ def _modes(label: str, raw: dict[str, Any], modes: tuple[str, ...] | None) -> tu
     chosen = tuple(modes) if modes else tuple(file_modes)
     for m in chosen:
         if m not in MODES:
-            raise SweepError(label, "mode", f"unknown mode {m!r} (choose from {', '.join(MODES)})")
+            hint = did_you_mean(m, MODES)
+            raise SweepError(
+                label, "mode", f"unknown mode {m!r} (choose from {', '.join(MODES)}){hint}"
+            )
     if len(set(chosen)) != len(chosen):
         raise SweepError(label, "modes", "a mode is listed twice")
     return chosen
@@ -377,7 +382,10 @@ def _axis(label: str, index: int, raw: Any) -> Axis:
     if kind is None:
         raise SweepError(label, where, "needs key = ... or kind = ...")
     if kind not in PARAMS:
-        raise SweepError(label, f"{where} kind", f"unknown kind {kind!r} ({', '.join(PARAMS)})")
+        hint = did_you_mean(kind, PARAMS)
+        raise SweepError(
+            label, f"{where} kind", f"unknown kind {kind!r} ({', '.join(PARAMS)}){hint}"
+        )
     key = raw.get("key")
     if kind == "key":
         if not isinstance(key, str) or not [p for p in key.split(".") if p]:
@@ -390,7 +398,10 @@ def _axis(label: str, index: int, raw: Any) -> Axis:
     allowed = ("kind", "label", "values", "range", *PARAMS[kind])
     for k in raw:
         if k not in allowed:
-            raise SweepError(label, where, f"unknown setting {k!r} (allowed: {', '.join(allowed)})")
+            hint = did_you_mean(k, allowed)
+            raise SweepError(
+                label, where, f"unknown setting {k!r} (allowed: {', '.join(allowed)}){hint}"
+            )
     values = _values(label, where, raw)
     params = {k: raw[k] for k in PARAMS[kind] if k in raw and k != "key"}
     sets: tuple[tuple[tuple[str, Any], ...], ...] = ()
