@@ -225,7 +225,9 @@ def latency(ticks: int, pings: int) -> dict[str, list[float]]:
         def publish(key: str, data: bytes) -> None:
             pub = pubs.get(key)
             if pub is None:
-                pub = pubs[key] = session.declare_publisher(rig_key(RIG, key))
+                pub = pubs[key] = session.declare_publisher(
+                    rig_key(RIG, key), encoding=telemetry.ENCODING
+                )
             pub.put(data)
 
         rig = sf.load_rig("set-a")

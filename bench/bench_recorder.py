@@ -92,7 +92,10 @@ class Publisher:
     def __init__(self, session: zenoh.Session) -> None:
         self.keys = [*(telemetry.KEYS[k] for k in Kind if k != Kind.MOTOR)]
         self.keys += [telemetry.motor_key(i) for i in range(1, N + 1)]
-        self.pubs = {k: session.declare_publisher(rig_key(RIG, k)) for k in self.keys}
+        self.pubs = {
+            k: session.declare_publisher(rig_key(RIG, k), encoding=telemetry.ENCODING)
+            for k in self.keys
+        }
         self.seq = {k: 0 for k in self.keys}
         self.ticks = 0
         self.samples = 0

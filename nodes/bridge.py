@@ -38,6 +38,7 @@ if TYPE_CHECKING:
     from canflock.nodes.zsession import Mode
 
 STATS_WINDOW_S = 1.0
+CONFIG_ENCODING = "application/toml"  # the scenario that canflock/<rig>/config answers with
 
 
 @dataclass
@@ -273,7 +274,9 @@ def _publisher(session: Any, rig: str) -> Callable[[str, bytes], None]:
     def publish(key: str, data: bytes) -> None:
         pub = publishers.get(key)
         if pub is None:
-            pub = publishers[key] = session.declare_publisher(rig_key(rig, key))
+            pub = publishers[key] = session.declare_publisher(
+                rig_key(rig, key), encoding=telemetry.ENCODING
+            )
         pub.put(data)
 
     return publish
@@ -286,7 +289,9 @@ def _build(proc: Process) -> BridgeNode:
     args, session = proc.args, proc.session
     text = scenario_text(args.scenario, args.overrides)
     config = rig_key(args.rig, "config")
-    queryable = session.declare_queryable(config, lambda q: q.reply(config, text.encode()))
+    queryable = session.declare_queryable(
+        config, lambda q: q.reply(config, text.encode(), encoding=CONFIG_ENCODING)
+    )
     proc.on_close = queryable.undeclare
     return BridgeNode(
         proc.rig, proc.bus, _publisher(session, args.rig), args.rate, proc.clock.now()

@@ -52,6 +52,7 @@ from canflock.nodes.scheduler import LoopStats
 from canflock.nodes.shell import Process, ZenohSession, run_node
 from canflock.nodes.stop import Stop
 from canflock.protocol.gateway import (
+    ENCODING,
     ID_MASK,
     MAX_BATCH,
     SEQ_MOD,
@@ -187,10 +188,12 @@ COUNTERS = (
     "echo_suppressed",
     "bus_send_failed",
     "payload_errors",
+    "wrong_encoding",
     "gaps",
     "missed",
     "reorders",
 )
+STATS_ENCODING = "application/json"  # the statistics on canflock/<rig>/gateway/<segment>/stats
 
 
 @dataclass
@@ -335,9 +338,10 @@ class GatewayNode:
             reliability=rel.BEST_EFFORT if args.best_effort else rel.RELIABLE,
             express=args.express,
             priority=zenoh.Priority.REAL_TIME if args.express else zenoh.Priority.DATA,
+            encoding=ENCODING,
         )
         self.stats_pub = session.declare_publisher(
-            rig_key(args.rig, "gateway", gw.segment, "stats")
+            rig_key(args.rig, "gateway", gw.segment, "stats"), encoding=STATS_ENCODING
         )
         self.send_lock = threading.Lock()
         self.sub = session.declare_subscriber(  # its own puts are not delivered back to it
@@ -353,6 +357,9 @@ class GatewayNode:
         """A put from zenoh (zenoh's thread): its frames onto the bus."""
         if str(sample.key_expr) == self.frames_key:
             self.gw.counts["own_origin"] += 1
+            return
+        if str(sample.encoding) != ENCODING:  # not a batch of ours: rejected unread
+            self.gw.counts["wrong_encoding"] += 1
             return
         for msg in self.gw.receive(sample.payload.to_bytes(), self.clock.now()):
             try:

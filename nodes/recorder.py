@@ -108,6 +108,7 @@ class KeyStats:
     logged: int = 0
     malformed: int = 0
     mismatched: int = 0
+    wrong_encoding: int = 0  # put with another zenoh encoding than telemetry.ENCODING
     gaps: int = 0
     missed: int = 0
     duplicates: int = 0
@@ -324,11 +325,18 @@ class Recorder:
     # -- samples ----------------------------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.ingest(str(sample.key_expr), sample.payload.to_bytes())
+        self.ingest(str(sample.key_expr), sample.payload.to_bytes(), encoding=str(sample.encoding))
 
-    def ingest(self, key: str, data: bytes, arrival: float | None = None) -> bool:
+    def ingest(
+        self,
+        key: str,
+        data: bytes,
+        arrival: float | None = None,
+        encoding: str = telemetry.ENCODING,
+    ) -> bool:
         """Check and buffer one sample of ``key`` (the full zenoh key); False if it was
-        dropped (malformed, unknown key, wrong kind or shape, duplicate, out of order).
+        dropped (put with another zenoh encoding, malformed, unknown key, wrong kind or shape,
+        duplicate, out of order).
         ``arrival`` (epoch s, default now) gives the lag behind bus_time in stats().
 
         Only the header is read here (the values are decoded per batch in flush); a sample
@@ -350,6 +358,9 @@ class Recorder:
             if ks is None:
                 ks = self._keys[sub] = KeyStats()
             ks.received += 1
+            if encoding != telemetry.ENCODING:
+                ks.wrong_encoding += 1
+                return False
             header = HEADER.unpack_from(data) if len(data) >= HEADER.size else None
             if header is None or header[:4] != route.header or len(data) != route.size:
                 try:
@@ -418,6 +429,7 @@ class Recorder:
         for name in (
             "malformed",
             "mismatched",
+            "wrong_encoding",
             "gaps",
             "missed",
             "duplicates",
@@ -508,6 +520,7 @@ def _key_dict(ks: KeyStats) -> dict[str, Any]:
         "logged": ks.logged,
         "malformed": ks.malformed,
         "mismatched": ks.mismatched,
+        "wrong_encoding": ks.wrong_encoding,
         "gaps": ks.gaps,
         "missed": ks.missed,
         "duplicates": ks.duplicates,
@@ -521,7 +534,8 @@ def stats_markdown(stats: dict[str, Any]) -> str:
     """The final counters as a markdown document (entity recorder/stats), JSON included."""
     rows = "\n".join(
         f"| {k} | {v['received']} | {v['logged']} | {v['gaps']} | {v['missed']} | "
-        f"{v['duplicates']} | {v['out_of_order']} | {v['malformed'] + v['mismatched']} |"
+        f"{v['duplicates']} | {v['out_of_order']} | "
+        f"{v['malformed'] + v['mismatched'] + v['wrong_encoding']} |"
         for k, v in stats["keys"].items()
     )
     totals = ", ".join(f"{k} {stats[k]}" for k in ("received", "logged", *COUNTERS))
@@ -721,7 +735,7 @@ def _report(stats: dict[str, Any], prefix: str) -> None:
     """The final stats: one JSON line on stdout, a summary line on stderr."""
     print(json.dumps(stats), flush=True)
     dropped = stats["duplicates"] + stats["out_of_order"]
-    bad = stats["malformed"] + stats["mismatched"]
+    bad = stats["malformed"] + stats["mismatched"] + stats["wrong_encoding"]
     log.info(
         "%d samples logged, %d gaps (%d missed), %d dropped, %d malformed, %d on unknown keys",
         stats["logged"], stats["gaps"], stats["missed"], dropped, bad, stats["unknown_key"],

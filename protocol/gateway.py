@@ -24,6 +24,8 @@ from dataclasses import dataclass
 ID_MASK = 0x1FFFFFFF
 VERSION = 1
 HEADER = struct.Struct("<BBHII")
+#: the zenoh encoding of a batch (type/subtype;schema); another one is counted and dropped
+ENCODING = f"application/octet-stream;canflock-gateway-v{VERSION}"
 FRAME = struct.Struct("<dIBB")
 F_EXTENDED, F_FD, F_BRS, F_ERROR, F_REMOTE = 1, 2, 4, 8, 16
 FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))

@@ -28,6 +28,9 @@ import numpy as np
 
 VERSION = 1
 HEADER = struct.Struct("<BBHHId")
+#: the zenoh encoding every telemetry payload is put with (type/subtype;schema): subscribers
+#: count a sample of another encoding as a rejection
+ENCODING = f"application/octet-stream;canflock-telemetry-v{VERSION}"
 MAX_ELEMENTS = 65536
 
 

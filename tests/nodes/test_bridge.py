@@ -158,3 +158,36 @@ def test_bridge_and_recorder_survive_the_router_going_away_and_coming_back(
     assert m["gaps"] >= 1 and m["missed"] >= 10 and m["duplicates"] == m["out_of_order"] == 0
     D = read_rrd(out)["/matrix/D"]
     assert len(D["bus_time"]) == m["logged"] and D["bus_time"] == sorted(D["bus_time"])
+
+
+def test_a_received_sample_carries_the_telemetry_encoding() -> None:
+    """What the bridge puts says what it is: the subscriber sees telemetry.ENCODING (the
+    recorder rejects any other) and the config answers as TOML."""
+    import queue
+
+    from canflock.nodes.bridge import CONFIG_ENCODING, _publisher
+
+    endpoint = loopback(free_port())
+    router = open_session("router", listen=[endpoint])
+    client = open_session("client", [endpoint])
+    got: queue.Queue[zenoh.Sample] = queue.Queue()
+    sub = client.declare_subscriber("canflock/enc/**", got.put)
+    try:
+        publish = _publisher(router, "enc")
+        payload = telemetry.encode(Kind.COST, 0, 1.0, np.ones(3))
+        sample = None
+        for _ in range(600):  # until the subscription has reached the router
+            publish("sync/J", payload)
+            try:
+                sample = got.get(timeout=0.1)
+                break
+            except queue.Empty:
+                continue
+        assert sample is not None, "nothing arrived"
+        assert str(sample.encoding) == telemetry.ENCODING
+        assert sample.payload.to_bytes() == payload
+        assert str(zenoh.Encoding(CONFIG_ENCODING)) == "application/toml"
+    finally:
+        sub.undeclare()
+        client.close()
+        router.close()

@@ -23,7 +23,7 @@ from canflock.nodes.gateway import Gateway, parse_filter
 from canflock.nodes.launch import NodeProcess
 from canflock.nodes.zsession import free_port, loopback, open_session
 from canflock.protocol import gateway as wire
-from canflock.protocol.gateway import Frame, PayloadError, decode, encode
+from canflock.protocol.gateway import ENCODING, Frame, PayloadError, decode, encode
 from canflock.sim_bus.url import open_bus
 from tests.launching import launcher
 from tests.waiting import wait_for
@@ -279,7 +279,8 @@ def test_filters_per_direction_and_malformed_payloads(net: Net) -> None:
     )
     try:
         net.wait_up(session, "a", "b")
-        session.put("canflock/t/can/x/frames", b"\x01\x00\x05junk")  # malformed: ignored
+        session.put("canflock/t/can/x/frames", b"\x01\x00\x05junk", encoding=ENCODING)  # malformed
+        session.put("canflock/t/can/x/frames", b"\x01\x00\x05junk")  # not a batch's encoding
         ids = [0x050, 0x120, 0x17F, 0x180, 0x1A0, 0x705, 0x123]
         for i in ids:
             tx_a.send(can.Message(arbitration_id=i, data=b"f", is_extended_id=False))
@@ -297,6 +298,7 @@ def test_filters_per_direction_and_malformed_payloads(net: Net) -> None:
     a, b = stats["a"], stats["b"]
     # 0x705 is outside a's acceptance filter, so the bus never hands it over
     assert a["to_zenoh_frames"] == 5 and a["payload_errors"] == b["payload_errors"] == 1
+    assert a["wrong_encoding"] == b["wrong_encoding"] == 1
     assert b["filtered_from_zenoh"] == 2 and b["from_zenoh_frames"] == 3
 
 

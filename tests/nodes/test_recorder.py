@@ -79,7 +79,9 @@ class FakeBridge:
         pub = self.pubs.get(key)
         if pub is None:
             pub = self.pubs[key] = self.session.declare_publisher(
-                f"canflock/{RIG}/{key}", congestion_control=zenoh.CongestionControl.BLOCK
+                f"canflock/{RIG}/{key}",
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                encoding=telemetry.ENCODING,
             )
         return pub
 
@@ -299,6 +301,8 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
     bridge.put("sync/matrix", Kind.MATRIX, 71, bus_time(71), np.ones((N, N)))  # wrong shape
     bridge.put("sync/tracking", Kind.MOTOR, 71, bus_time(71), np.ones(N))  # wrong kind
     bridge.put_raw("nobody/knows", telemetry.encode(Kind.COST, 0, 0.0, np.ones(3)))
+    valid = telemetry.encode(Kind.MOTOR, 72, bus_time(72), np.ones(5))
+    bridge.session.put(f"canflock/{RIG}/motor/2/state", valid)  # zenoh/bytes: rejected unread
     for _ in range(20):
         bridge.tick()
     bridge.put("bus/stats", Kind.BUS, 0, bus_time(91), [0.5, 1, 0, 0, 1, 0, 0, 0, 0])  # restart
@@ -312,6 +316,7 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
     assert (stats["out_of_order"], keys["sync/J"]["out_of_order"]) == (1, 1)
     assert (stats["malformed"], keys["motor/2/state"]["malformed"]) == (2, 2)
     assert stats["mismatched"] == 2
+    assert (stats["wrong_encoding"], keys["motor/2/state"]["wrong_encoding"]) == (1, 1)
     assert (stats["unknown_key"], stats["restarts"]) == (1, 1)
     assert keys["leader/state"]["logged"] == keys["sync/matrix"]["logged"] == 91
 
@@ -536,8 +541,11 @@ def test_ingest_rejects_without_logging(tmp_path: Path) -> None:
     assert not r.ingest("canflock/other/leader/state", good)  # another rig
     nan = telemetry.encode(Kind.LEADER, 1, float("nan"), np.array([1.0, 2.0]))
     assert not r.ingest(p + "leader/state", nan)
+    again = telemetry.encode(Kind.LEADER, 1, T0 + 0.01, np.array([1.0, 2.0]))
+    assert not r.ingest(p + "leader/state", again, encoding="zenoh/bytes")
     s = r.close()
     assert (s["logged"], s["duplicates"], s["unknown_key"], s["malformed"]) == (1, 1, 2, 1)
+    assert s["wrong_encoding"] == 1
     # a sample that arrives while the file is being finished is not taken (nor counted): the
     # counters and the file agree
     late = telemetry.encode(Kind.LEADER, 2, T0 + 0.01, np.array([1.0, 2.0]))
