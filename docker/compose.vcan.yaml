@@ -16,46 +16,46 @@ services:
   broker: !reset null
 
   supervisor:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["supervise", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--log", "/data/bus.log",
-              "--rig", "${RIG:-canflock}", "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
+              "--rig", "${RIG:-canflock}", "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}",
               "--wait-for", "bridge", "--wait-for", "recorder",
               "--duration", "${SUPERVISE_DURATION:-0}", "--start-timeout", "${START_TIMEOUT:-60}",
               "--silent-after", "${SILENT_AFTER:-5}"]
 
   leader:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["leader", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
-              "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
+              "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
 
   motor-1:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["motor", "--id", "1", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
-              "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
+              "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
 
   motor-2:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["motor", "--id", "2", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
-              "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
+              "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
 
   motor-3:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["motor", "--id", "3", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
-              "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
+              "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
 
   motor-4:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["motor", "--id", "4", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
-              "--zenoh", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
+              "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]
 
   bridge:
-    depends_on: !override [zenoh-router]
+    depends_on: !override {zenoh-router: {condition: service_healthy}}
     command: ["bridge", "${SCENARIO:-set-a}", "--bus", "socketcan:${CAN_IF:-vcan0}",
               "--out", "/data/nodes", "--rig", "${RIG:-canflock}",
               "--connect", "tcp/127.0.0.1:${ZENOH_PORT:-17447}"]

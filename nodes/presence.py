@@ -1,9 +1,37 @@
-"""A node's presence on zenoh: the liveliness token ``canflock/<rig>/nodes/<name>``."""
+"""A node's presence on zenoh: the liveliness token ``canflock/<rig>/nodes/<name>``; and,
+where ``$CANFLOCK_READY_DIR`` names a folder, the file ``<folder>/<name>`` while the node runs
+(a container's healthcheck looks for it: docker/compose.yaml)."""
 
 from __future__ import annotations
 
 import contextlib
+import os
+from pathlib import Path
 from typing import Any
+
+READY_DIR_ENV = "CANFLOCK_READY_DIR"
+
+
+def mark_ready(name: str) -> Path | None:
+    """Write ``$CANFLOCK_READY_DIR/<name>`` (its pid): the node is built, on its bus and
+    announced. None where the variable is unset or the file cannot be written."""
+    folder = os.environ.get(READY_DIR_ENV)
+    if not folder:
+        return None
+    path = Path(folder) / name
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"{os.getpid()}\n")
+    except OSError:
+        return None
+    return path
+
+
+def clear_ready(path: Path | None) -> None:
+    """Remove what ``mark_ready`` wrote (the node stops)."""
+    if path is not None:
+        with contextlib.suppress(OSError):
+            path.unlink()
 
 
 class Presence:

@@ -714,7 +714,10 @@ def _record(
 ) -> dict[str, Any] | None:
     """Record until stopped, holding the recorder's presence token (the supervisor waits for
     it before it starts the rig); the final stats, None when recording failed (said why)."""
+    from canflock.nodes.presence import clear_ready, mark_ready
+
     token = session.liveliness().declare_token(rig_key(args.rig, "nodes", "recorder"))
+    ready = mark_ready("recorder")
     try:
         return recorder.run(stop, args.duration)
     except Exception as exc:  # the file is closed by run(); say what broke, in one line
@@ -727,6 +730,7 @@ def _record(
             log.error("failed: %s: %s", type(exc).__name__, exc)
         return None
     finally:
+        clear_ready(ready)
         with contextlib.suppress(Exception):
             token.undeclare()
 

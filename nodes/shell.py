@@ -179,16 +179,19 @@ def run_node(
 
 def _run(proc: Process, build: Callable[[Process], N], loop: Callable[[N, Process], Any]) -> int:
     """Build, announce and run the node; close everything; write its outputs."""
+    from canflock.nodes.presence import clear_ready, mark_ready
     from canflock.nodes.zsession import ZenohSetupError
 
-    presence = None
+    presence = ready = None
     try:
         node = build(proc)
         presence = _announce(proc)
+        ready = mark_ready(proc.name)
         stats = loop(node, proc)
     except ZenohSetupError as exc:
         return fail(exc)
     finally:
+        clear_ready(ready)
         _shutdown(proc, presence)
     summary = stats.summary() if stats is not None else None
     wrote = save_outputs(proc.args.out, proc.name, node.statistics(summary), node.arrays())
