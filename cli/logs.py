@@ -61,12 +61,13 @@ class _Stderr(logging.StreamHandler):  # type: ignore[type-arg]
         pass
 
 
-def process_name(args: argparse.Namespace) -> str:
-    """The name a process's log lines carry: ``canflock <command>``, a motor with its id."""
-    command = getattr(args, "command", None)
+def process_name(args: argparse.Namespace, command: str | None) -> str:
+    """The name a process's log lines carry: ``canflock <command>``, a motor with its id
+    (``command`` from the command line: a subcommand may use the name ``command`` itself)."""
     if command == "motor" and getattr(args, "id", None) is not None:
         return f"canflock motor-{args.id}"
     verb = getattr(args, "verb", None)  # bus serve, scenario check, ...
+    verb = verb if isinstance(verb, str) else None
     return " ".join(["canflock", *(w for w in (command, verb) if w)])
 
 

@@ -106,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not getattr(args, "func", None):
                 parser.print_help()
                 return 2
-            logs.configure(verbosity(args), logs.process_name(args))
+            logs.configure(verbosity(args), logs.process_name(args, command))
             code: int = args.func(args)
         finally:
             sys.stdout.flush()  # here, where a closed pipe can still be answered (--help too)

@@ -81,5 +81,8 @@ def test_v_and_q_set_the_log_level_and_children_inherit_it(
 def test_a_motor_logs_under_its_id() -> None:
     import argparse
 
-    assert logs.process_name(argparse.Namespace(command="motor", id=3)) == "canflock motor-3"
-    assert logs.process_name(argparse.Namespace(command="demo")) == "canflock demo"
+    assert logs.process_name(argparse.Namespace(id=3), "motor") == "canflock motor-3"
+    assert logs.process_name(argparse.Namespace(verb="serve"), "bus") == "canflock bus serve"
+    assert logs.process_name(argparse.Namespace(command=["--", "true"]), "vcan-vm") == (
+        "canflock vcan-vm"
+    )
