@@ -11,6 +11,7 @@ from typing import Any
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from canflock.cli.common import BUS_HELP
+    from canflock.cli.options import deprecated_alias
     from canflock.nodes.buslog import SUFFIX_HELP
 
     p = sub.add_parser(
@@ -29,6 +30,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "scenario",
         nargs="?",
         default="set-a",
+        metavar="SCENARIO",
         help="scenario file or preset (default: set-a, Experiment 2 with set A)",
     )
     p.add_argument(
@@ -49,7 +51,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
     )
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
-    p.add_argument("--motors", type=int, help="scale the rig to N followers")
+    p.add_argument("--followers", type=int, metavar="N", help="scale the rig to N followers")
+    deprecated_alias(p, "--motors", "followers")
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
     p.add_argument(
         "--view",
@@ -104,6 +107,7 @@ def _run(args: argparse.Namespace) -> int:
         check_plugins,
         fail_usage,
     )
+    from canflock.cli.extras import require
     from canflock.nodes.buslog import BusLogError, log_format
     from canflock.rig import scenario_file
 
@@ -112,8 +116,8 @@ def _run(args: argparse.Namespace) -> int:
         label, data = scenario_file.load_raw(args.scenario)
         if args.overrides:
             data = scenario_file.apply_overrides(data, args.overrides)
-        if args.motors is not None:
-            data = scenario_file.scale_followers(data, args.motors)
+        if args.followers is not None:
+            data = scenario_file.scale_followers(data, args.followers)
         if args.duration is not None:
             if not args.duration > 0:
                 raise UsageError(f"--duration: must be > 0 (got {args.duration})")
@@ -125,6 +129,8 @@ def _run(args: argparse.Namespace) -> int:
                 "network.gateway_hop: the followers' segment is joined over zenoh by gateways "
                 "on the simulated bus: drop --no-zenoh and --bus"
             )
+        if not args.no_zenoh:  # the bridge and the recorder
+            require("demo", "zenoh", "rerun", instead="or only the CAN rig: --no-zenoh")
         if args.view is not None:
             _check_view(args)
         if args.bus is not None:

@@ -6,6 +6,7 @@ Also runnable without the ``canflock`` entry point: ``python -m canflock.cli.sna
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,6 +56,8 @@ def add_snapshot_args(p: argparse.ArgumentParser) -> None:
 
 def run_snapshot(args: argparse.Namespace) -> int:
     """Exit 0 with the PNG written, 1 if rendering failed or timed out, 2 on bad input."""
+    from canflock.cli.extras import message
+
     rrd, png = args.rrd, args.png
     problem = _problem(args)
     if problem is None and args.renderer == "viewer":
@@ -63,7 +66,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         if rerun_binary() is None:
             problem = (
                 "the rerun viewer binary is missing (not next to this Python, not on PATH): "
-                "pip install rerun-sdk==0.41.0"
+                "pip install 'canflock[rerun]'"
             )
     if problem is not None:
         print(f"canflock: {problem}", file=sys.stderr)
@@ -73,13 +76,10 @@ def run_snapshot(args: argparse.Namespace) -> int:
     except SnapshotError as exc:
         print(f"canflock snapshot: {exc}", file=sys.stderr)
         return 1
-    except ImportError as exc:
-        print(
-            f"canflock: the rerun SDK is missing ({exc}): pip install rerun-sdk==0.41.0",
-            file=sys.stderr,
-        )
+    except ModuleNotFoundError as exc:
+        print(f"canflock: {message('snapshot', _extra(exc))}", file=sys.stderr)
         return 2
-    print(f"canflock snapshot: {png} ({shot.describe()})", file=sys.stderr)
+    logging.getLogger(__name__).info("%s (%s)", png, shot.describe())
     return 0
 
 
@@ -100,8 +100,10 @@ def _problem(args: argparse.Namespace) -> str | None:
         return f"cannot write {png}: no folder {png.parent}"
     try:
         from canflock.recording.read import RecordingError, check_header
-    except ImportError as exc:
-        return f"the rerun SDK or pyarrow is missing ({exc}): pip install rerun-sdk==0.41.0"
+    except ModuleNotFoundError as exc:
+        from canflock.cli.extras import message
+
+        return message("snapshot", _extra(exc))
     try:
         check_header(rrd)
     except RecordingError as exc:
@@ -109,11 +111,18 @@ def _problem(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _extra(exc: ModuleNotFoundError) -> str:
+    """The extra of a missing library (rerun's, unless it is another one's)."""
+    from canflock.cli.extras import missing_extra
+
+    return missing_extra(exc) or "rerun"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``canflock snapshot`` as a program of its own."""
-    parser = argparse.ArgumentParser(prog="canflock snapshot")
-    add_snapshot_args(parser)
-    return run_snapshot(parser.parse_args(argv))
+    from canflock.cli.main import standalone
+
+    return standalone("canflock snapshot", add_snapshot_args, run_snapshot, argv)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ import argparse
 import collections
 import contextlib
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -78,6 +79,7 @@ from canflock.recording.layout import (
 )
 from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
 
+log = logging.getLogger(__name__)
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
 STOP_POLL_S = 0.05  # run() looks at its stop this often between flushes
 MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
@@ -106,6 +108,7 @@ class KeyStats:
     logged: int = 0
     malformed: int = 0
     mismatched: int = 0
+    wrong_encoding: int = 0  # put with another zenoh encoding than telemetry.ENCODING
     gaps: int = 0
     missed: int = 0
     duplicates: int = 0
@@ -322,11 +325,18 @@ class Recorder:
     # -- samples ----------------------------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.ingest(str(sample.key_expr), sample.payload.to_bytes())
+        self.ingest(str(sample.key_expr), sample.payload.to_bytes(), encoding=str(sample.encoding))
 
-    def ingest(self, key: str, data: bytes, arrival: float | None = None) -> bool:
+    def ingest(
+        self,
+        key: str,
+        data: bytes,
+        arrival: float | None = None,
+        encoding: str = telemetry.ENCODING,
+    ) -> bool:
         """Check and buffer one sample of ``key`` (the full zenoh key); False if it was
-        dropped (malformed, unknown key, wrong kind or shape, duplicate, out of order).
+        dropped (put with another zenoh encoding, malformed, unknown key, wrong kind or shape,
+        duplicate, out of order).
         ``arrival`` (epoch s, default now) gives the lag behind bus_time in stats().
 
         Only the header is read here (the values are decoded per batch in flush); a sample
@@ -348,6 +358,9 @@ class Recorder:
             if ks is None:
                 ks = self._keys[sub] = KeyStats()
             ks.received += 1
+            if encoding != telemetry.ENCODING:
+                ks.wrong_encoding += 1
+                return False
             header = HEADER.unpack_from(data) if len(data) >= HEADER.size else None
             if header is None or header[:4] != route.header or len(data) != route.size:
                 try:
@@ -416,6 +429,7 @@ class Recorder:
         for name in (
             "malformed",
             "mismatched",
+            "wrong_encoding",
             "gaps",
             "missed",
             "duplicates",
@@ -506,6 +520,7 @@ def _key_dict(ks: KeyStats) -> dict[str, Any]:
         "logged": ks.logged,
         "malformed": ks.malformed,
         "mismatched": ks.mismatched,
+        "wrong_encoding": ks.wrong_encoding,
         "gaps": ks.gaps,
         "missed": ks.missed,
         "duplicates": ks.duplicates,
@@ -519,7 +534,8 @@ def stats_markdown(stats: dict[str, Any]) -> str:
     """The final counters as a markdown document (entity recorder/stats), JSON included."""
     rows = "\n".join(
         f"| {k} | {v['received']} | {v['logged']} | {v['gaps']} | {v['missed']} | "
-        f"{v['duplicates']} | {v['out_of_order']} | {v['malformed'] + v['mismatched']} |"
+        f"{v['duplicates']} | {v['out_of_order']} | "
+        f"{v['malformed'] + v['mismatched'] + v['wrong_encoding']} |"
         for k, v in stats["keys"].items()
     )
     totals = ", ".join(f"{k} {stats[k]}" for k in ("received", "logged", *COUNTERS))
@@ -591,12 +607,12 @@ def rig_config(session: zenoh.Session, rig: str, timeout_s: float) -> tuple[int,
         return parsed.scenario.n, parsed.scenario.metrics.sync_reading
     raise RecorderSetupError(
         f"no answer on {key} within {timeout_s:g} s: is the bridge running? "
-        "(or give --followers N or --scenario FILE)"
+        "(or give --followers N or a SCENARIO)"
     )
 
 
 def _rig_shape(args: argparse.Namespace, session: zenoh.Session | None) -> tuple[int, str]:
-    """(n, reading) from --scenario, else --followers/--reading, else the bridge's config."""
+    """(n, reading) from SCENARIO, else --followers/--reading, else the bridge's config."""
     if args.scenario:
         from canflock.rig import scenario_file
 
@@ -689,12 +705,7 @@ def _recorder(args: argparse.Namespace, session: Any, shape: tuple[int, str] | N
     where = " and ".join(
         x for x in (str(args.out) if args.out else "", recorder.viewer_url or "") if x
     )
-    print(
-        f"canflock record: recording {recorder.prefix}** ({n} followers, reading "
-        f"{reading}) to {where}",
-        file=sys.stderr,
-        flush=True,
-    )
+    log.info("recording %s** (%d followers, reading %s) to %s", recorder.prefix, n, reading, where)
     return recorder
 
 
@@ -703,20 +714,23 @@ def _record(
 ) -> dict[str, Any] | None:
     """Record until stopped, holding the recorder's presence token (the supervisor waits for
     it before it starts the rig); the final stats, None when recording failed (said why)."""
+    from canflock.nodes.presence import clear_ready, mark_ready
+
     token = session.liveliness().declare_token(rig_key(args.rig, "nodes", "recorder"))
+    ready = mark_ready("recorder")
     try:
         return recorder.run(stop, args.duration)
     except Exception as exc:  # the file is closed by run(); say what broke, in one line
         if args.out is not None and disk_full(args.out.parent):
-            print(
-                f"canflock record: the disk under {args.out} is full (No space left on "
-                "device): recording stopped; the file reads up to the last chunk written",
-                file=sys.stderr,
-            )
+            log.error(
+                "the disk under %s is full (No space left on device): recording stopped; the "
+                "file reads up to the last chunk written", args.out,
+            )  # fmt: skip
         else:
-            print(f"canflock record: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            log.error("failed: %s: %s", type(exc).__name__, exc)
         return None
     finally:
+        clear_ready(ready)
         with contextlib.suppress(Exception):
             token.undeclare()
 
@@ -725,12 +739,10 @@ def _report(stats: dict[str, Any], prefix: str) -> None:
     """The final stats: one JSON line on stdout, a summary line on stderr."""
     print(json.dumps(stats), flush=True)
     dropped = stats["duplicates"] + stats["out_of_order"]
-    bad = stats["malformed"] + stats["mismatched"]
-    print(
-        f"canflock record: {stats['logged']} samples logged, {stats['gaps']} gaps "
-        f"({stats['missed']} missed), {dropped} dropped, {bad} malformed, "
-        f"{stats['unknown_key']} on unknown keys",
-        file=sys.stderr,
-    )
+    bad = stats["malformed"] + stats["mismatched"] + stats["wrong_encoding"]
+    log.info(
+        "%d samples logged, %d gaps (%d missed), %d dropped, %d malformed, %d on unknown keys",
+        stats["logged"], stats["gaps"], stats["missed"], dropped, bad, stats["unknown_key"],
+    )  # fmt: skip
     if stats["received"] == 0:
-        print(f"canflock record: warning: nothing arrived on {prefix}**", file=sys.stderr)
+        log.warning("nothing arrived on %s**", prefix)
