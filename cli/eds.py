@@ -16,7 +16,7 @@ Exit codes: 0 written, 2 a wrong scenario, node or output path."""
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import add_overrides
+    from canflock.cli.common import add_optional_scenario_arg, add_overrides
     from canflock.rig.device import DEFAULT_SCENARIO
 
     p = sub.add_parser(
@@ -25,12 +25,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"a scenario TOML file or a preset name (default: {DEFAULT_SCENARIO})",
+    add_optional_scenario_arg(
+        p, f"a scenario TOML file or a preset name (default: {DEFAULT_SCENARIO})"
     )
+    p.set_defaults(scenario=DEFAULT_SCENARIO)
     add_overrides(p)
     p.add_argument("--node", type=int, metavar="N", help="write the COB-IDs of motor N")
     p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: stdout)")

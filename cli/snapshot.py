@@ -79,7 +79,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as exc:
         print(f"canflock: {message('snapshot', _extra(exc))}", file=sys.stderr)
         return 2
-    logging.getLogger(__name__).info("%s (%s)", png, shot.describe())
+    logging.getLogger("canflock.cli.snapshot").info("%s (%s)", png, shot.describe())
     return 0
 
 

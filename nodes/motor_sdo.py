@@ -174,18 +174,28 @@ class MotorSdo:
 
     def on_frame(self, msg: can.Message, now: float) -> bool:
         """Serve one received frame at the motor's time ``now``: False (untouched) unless it
-        is an SDO request to this node. Never raises: a frame the server cannot handle is
-        counted in ``errors`` and logged."""
+        is an SDO request to this node. Never raises: a frame the server cannot handle (not 8
+        bytes, as CiA 301's SDO always is, or one canopen fails on) is counted in ``errors``,
+        the first one logged as a warning, the others at debug level (a babbling master must
+        not flood the motor's log)."""
         if msg.arbitration_id != self.rx_id or msg.is_extended_id or msg.is_remote_frame:
             return False
         self._now = now
         self.requests += 1
+        if len(msg.data) != 8:
+            n = len(msg.data)
+            self._error("SDO request %s of %d bytes ignored (an SDO frame has 8)", msg.data, n)
+            return True
         try:
             self.network.notify(msg.arbitration_id, bytearray(msg.data), msg.timestamp)
-        except Exception:  # a malformed request, a full bus: the motor runs on
-            self.errors += 1
-            log.exception("SDO request %s not served", msg.data.hex())
+        except Exception as exc:  # a malformed request, a full bus: the motor runs on
+            self._error("SDO request %s not served: %s", msg.data, exc)
         return True
+
+    def _error(self, what: str, data: bytes | bytearray, detail: object) -> None:
+        self.errors += 1
+        level = logging.WARNING if self.errors == 1 else logging.DEBUG
+        log.log(level, what, bytes(data).hex(), detail)
 
     # --- the object dictionary's live entries --------------------------------------------------
     def _value(self, source: str, var: ODVariable) -> float | int:

@@ -278,7 +278,8 @@ def test_no_frame_makes_a_followers_effort_or_state_non_finite(
             assert a.size and np.isfinite(a[:, 1:5]).all(), m.name  # theta, omega, u, current
             assert math.isfinite(m.u)
             assert math.isfinite(m.plant.state.theta) and math.isfinite(m.plant.state.omega)
-            assert m.received == m.receiver.accepted + m.receiver.rejected
+            # every frame is judged: by the E2E receiver, or (an SDO request) by the SDO server
+            assert m.received == m.receiver.accepted + m.receiver.rejected + m.sdo.requests
     finally:
         for bus in (leader.bus, *(m.bus for m in motors), sup.bus, rogue):
             bus.shutdown()

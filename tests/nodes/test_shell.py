@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +51,7 @@ class Toy:
 
 
 def args(out: Path | None) -> argparse.Namespace:
-    return argparse.Namespace(out=out, rig="canflock", zenoh=[], zenoh_config=None)
+    return argparse.Namespace(out=out, rig="canflock", connect=[], zenoh_config=None)
 
 
 def rig() -> Rig:
@@ -58,8 +59,9 @@ def rig() -> Rig:
 
 
 def test_a_node_runs_writes_its_outputs_and_says_its_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
+    caplog.set_level(logging.INFO, logger="canflock")
     built: list[Toy] = []
 
     def build(p: Process) -> Toy:
@@ -74,7 +76,8 @@ def test_a_node_runs_writes_its_outputs_and_says_its_line(
     stats = json.loads((tmp_path / "toy.json").read_text())
     assert stats["ticks"] == 5 and stats["loop"]["count"] == 5
     assert np.load(tmp_path / "toy.npz")["t"].size == 5
-    assert capsys.readouterr().err.startswith("toy: 5 ticks; 5 ticks, ")
+    lines = [r.getMessage() for r in caplog.records if r.name.startswith("canflock")]
+    assert any(line.startswith("toy: 5 ticks; 5 ticks, ") for line in lines), lines
 
 
 def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:

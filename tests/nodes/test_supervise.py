@@ -210,7 +210,7 @@ def test_sigterm_ends_the_run_with_stop_and_exit_0(nodes: Nodes) -> None:
     proc = nodes.supervise("--status-every", "0.5")
     assert proc.stderr is not None
     for line in proc.stderr:  # the run is on once the first status line is printed
-        if line.startswith("supervise: running"):
+        if line.startswith("canflock supervise: running"):
             break
     else:
         pytest.fail(f"supervise ended before the run: {finish(proc)}")
