@@ -23,7 +23,7 @@ from canflock.cli.options import Parser, verbosity
 COMMANDS = (
     "demo", "reproduce", "simulate", "scenario", "leader", "motor", "bridge", "record", "view",
     "snapshot", "zenoh-router", "bus", "vcan", "vcan-vm", "supervise", "experiment", "gateway",
-    "faults", "eds",
+    "faults", "eds", "nmt",
 )  # fmt: skip
 #: what ``--version`` names beside canflock (distribution names; the extras may be missing)
 VERSIONS_OF = ("python-can", "cantools", "numpy", "numba", "eclipse-zenoh", "rerun-sdk")

@@ -19,6 +19,7 @@ import can
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.node import NodeBase
 from canflock.protocol import ids
+from canflock.protocol.codec import codec
 from canflock.protocol.e2e import Accepted
 from canflock.protocol.ids import NmtCommand
 from canflock.rig.rig import Rig
@@ -76,6 +77,19 @@ class Supervisor(NodeBase):
                         "detail": v.detail,
                     }
                 )
+
+
+def send_nmt(url: str, command: NmtCommand, node: int = ids.NMT_ALL) -> None:
+    """One NMT command on the bus ``url`` (``canflock nmt``: a master's command by hand, as
+    ``cansend can0 000#0100`` would); the bus's errors as ``open_bus`` raises them."""
+    from canflock.sim_bus.url import open_bus
+
+    data = codec().by_id(ids.NMT_ID).encode({"command_specifier": int(command), "node_id": node})
+    bus = open_bus(url)
+    try:
+        bus.send(can.Message(arbitration_id=ids.NMT_ID, data=data, is_extended_id=False))
+    finally:
+        bus.shutdown()
 
 
 def join_bus(

@@ -28,7 +28,7 @@ import tomli_w
 from canflock.nodes.launch import NodeProcess
 from canflock.protocol import cia402, ids
 from canflock.rig import scenario_file
-from tests.launching import launcher
+from tests.launching import exit_codes, launcher
 
 EDS = Path(__file__).resolve().parents[2] / "protocol" / "canflock_motor.eds"
 MOTOR = 1
@@ -64,14 +64,8 @@ class Rig:
             return launcher().start(list(argv), log, env=self.env)
 
     def exit_codes(self, timeout: float) -> dict[str, int | None]:
-        deadline = time.monotonic() + timeout
-        codes: dict[str, int | None] = {}
-        for name, proc in self.nodes.items():
-            try:
-                codes[name] = proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                codes[name] = None
-        return codes
+        """Each node's exit code once it has stopped by itself (None: it did not)."""
+        return exit_codes(self.nodes, timeout)
 
     def log(self, name: str) -> str:
         return (self.logs / f"{name}.log").read_text(errors="replace")

@@ -175,3 +175,54 @@ def test_frames_the_acceptance_filter_would_stop_change_nothing(coupling: str) -
             r.close()
     for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_nmt_pre_operational_stops_a_motors_pdos_until_the_next_start(rig4: Rig4) -> None:
+    """CiA 301: PDOs only in operational. Motor 2 put in pre-operational sends no State and
+    takes no Reference (it extrapolates, then stops safely, as with a lost reference) until
+    the master starts it again; the others run on. Its heartbeat says so."""
+    rig4.start()
+    rig4.run(0.3)
+    m2 = rig4.motors[1]
+    rig4.sup.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, 2)
+    rig4.run(0.31)
+    sent = m2.sent
+    assert m2.nmt_state == ids.NmtState.PRE_OPERATIONAL
+    assert rig4.sup.seen[2][1] == ids.NmtState.PRE_OPERATIONAL  # beaten at once
+    rig4.run(0.8)
+    assert m2.sent - sent <= 6  # heartbeats (and its safe stop's EMCY), no PDOs
+    assert m2.status == MotorStatus.SAFE_STOP and rig4.sup.in_error[2]
+    assert all(m.status == MotorStatus.RUNNING for m in rig4.motors if m is not m2)
+    rig4.sup.nmt(NmtCommand.START, 2)
+    rig4.run(1.2)
+    assert m2.nmt_state == ids.NmtState.OPERATIONAL and m2.status == MotorStatus.RUNNING
+    assert m2.sent - sent > 300 and not rig4.sup.in_error[2]  # EMCY error reset
+    assert m2.t0 == rig4.motors[0].t0  # a second start is no new run
+
+
+def test_a_master_quick_stop_brakes_the_motor_and_enable_operation_resumes(rig4: Rig4) -> None:
+    """The CiA 402 controlword over SDO (a python-canopen-free raw expedited download):
+    quick stop brakes the motor with the safe stop's u; enable operation gives it back the law."""
+    from canflock.protocol import cia402
+
+    rig4.start()
+    rig4.run(0.3)
+    m1 = rig4.motors[0]
+
+    def controlword(word: int) -> None:  # SDO expedited download, 2 bytes, of 0x6040:00
+        data = bytes([0x2B, 0x40, 0x60, 0x00]) + word.to_bytes(2, "little") + b"\0\0"
+        rig4.sup.bus.send(
+            can.Message(arbitration_id=ids.sdo_rx_id(1), data=data, is_extended_id=False)
+        )
+
+    controlword(0x0002)  # quick stop
+    rig4.run(0.5)
+    assert m1.power.state == cia402.State.QUICK_STOP_ACTIVE
+    a = m1.samples.as_dict()
+    late = a["t"] > 0.32
+    assert np.allclose(a["u"][late], -m1.network.stop_gain * a["omega"][late] / m1.b_nom)
+    controlword(0x000F)  # enable operation (from quick stop active, option 6)
+    rig4.run(0.7)
+    assert m1.power.state == cia402.State.OPERATION_ENABLED
+    assert m1.sdo.statistics()["aborts"] == {}
+    assert [w["name"] for w in m1.sdo.statistics()["writes"]] == ["Controlword"] * 2

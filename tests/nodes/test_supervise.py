@@ -12,7 +12,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from canflock.protocol import ids
 from canflock.protocol.ids import MotorStatus
 from canflock.rig import scenario_file
 from canflock.rig import scenario_file as sf
-from tests.launching import launcher
+from tests.launching import exit_codes, launcher
 from tests.nodes.test_nodes_lockstep import Rig4
 
 CLI = [sys.executable, "-m", "canflock.cli"]
@@ -142,14 +141,7 @@ class Nodes:
 
     def exit_codes(self, timeout: float = 60.0) -> dict[str, int | None]:
         """Each node's exit code once it has stopped by itself (None: it did not)."""
-        deadline = time.monotonic() + timeout
-        codes: dict[str, int | None] = {}
-        for name, proc in self.nodes.items():
-            try:
-                codes[name] = proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                codes[name] = None
-        return codes
+        return exit_codes(self.nodes, timeout)
 
     def log(self, name: str) -> str:
         return (self.logs / f"{name}.log").read_text(errors="replace")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import pty
 import select
+import sys
 import threading
 import tty
 import uuid
@@ -141,10 +142,19 @@ def test_a_missing_python_package_names_it() -> None:
     assert isinstance(info.value.__cause__, can.CanInterfaceNotImplementedError)
 
 
-@pytest.mark.skipif(HAVE_SERIAL, reason="pyserial is installed")
-def test_slcan_without_pyserial_says_to_install_it() -> None:
-    with pytest.raises(BusUnavailableError, match=r"install the Python package pyserial"):
-        open_bus("slcan:/dev/ttyACM0?sleep_after_open=0")
+def test_slcan_without_pyserial_says_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    def slcan_modules() -> list[str]:
+        return [m for m in sys.modules if m.startswith("can.interfaces.slcan")]
+
+    saved = {m: sys.modules.pop(m) for m in slcan_modules()}
+    monkeypatch.setitem(sys.modules, "serial", None)  # as if pyserial were not installed
+    try:
+        with pytest.raises(BusUnavailableError, match=r"install the Python package pyserial"):
+            open_bus("slcan:/dev/ttyACM0?sleep_after_open=0")
+    finally:  # python-can's slcan as it was (imported with pyserial), for the other tests
+        for m in slcan_modules():
+            del sys.modules[m]
+        sys.modules.update(saved)
 
 
 def test_a_missing_vendor_library_or_device_names_the_driver() -> None:
