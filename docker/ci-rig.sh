@@ -232,7 +232,7 @@ for f in can.LogReader(data / "bus.log"):
     db.by_id(f.arbitration_id).decode(bytes(f.data))
     seen.add((kind.value, node))
     frames += 1
-need = {("reference", None), ("command", None)} | {("state", i) for i in range(1, n + 1)}
+need = {("reference", None), ("nmt", None)} | {("state", i) for i in range(1, n + 1)}
 assert frames > 1000 and need <= seen, (frames, sorted(seen, key=str))
 print(f"bus.log: {frames} frames decoded, {len(seen)} kinds of frame")
 

@@ -119,8 +119,9 @@ class Procs:
 
 @dataclass
 class BusWatch:
-    """B's segment as seen from here: the followers' last heartbeat status, EMCY and State
-    frames counted per follower."""
+    """B's segment as seen from here: the followers' status as their last StateAux flags
+    say it (running, extrapolating or in the safe stop), EMCY and State frames counted per
+    follower."""
 
     bus: Any
     status: dict[int, int] = field(default_factory=dict)
@@ -132,8 +133,15 @@ class BusWatch:
         until = time.monotonic() + 0.1  # a bounded drain: the bus never falls silent
         while time.monotonic() < until and (msg := self.bus.recv(0.05)) is not None:
             for n in FOLLOWERS:
-                if msg.arbitration_id == ids.heartbeat_id(n):
-                    self.status[n] = int(c.by_id(msg.arbitration_id).decode(msg.data).status)
+                if msg.arbitration_id == ids.aux_id(n):
+                    flags = c.by_id(msg.arbitration_id).decode(msg.data).flags
+                    self.status[n] = int(
+                        ids.MotorStatus.SAFE_STOP
+                        if flags & ids.StateFlags.SAFE_STOP
+                        else ids.MotorStatus.EXTRAPOLATING
+                        if flags & ids.StateFlags.EXTRAPOLATING
+                        else ids.MotorStatus.RUNNING
+                    )
                 elif msg.arbitration_id == ids.emcy_id(n):
                     self.emcy[n] += 1
                 elif msg.arbitration_id == ids.state_id(n):
@@ -301,7 +309,8 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
     assert rec_code == 0, procs.tail("record")
     # gateway-b's final statistics (its last stdout line): the frames lost in the cut are
     # counted as a gap in the sequence of A's puts, none were reordered
-    gw = json.loads((logs / "gateway-b.log").read_text().strip().splitlines()[-1])
+    last = (logs / "gateway-b.log").read_text().strip().splitlines()[-1]
+    gw = json.loads(last[last.index("{") :])  # its statistics, the log line's message
     assert gw["gaps"] >= 1 and gw["missed"] > 0 and gw["reorders"] == 0, gw
     assert gw["payload_errors"] == 0 and gw["from_zenoh_frames"] > 0, gw
     for n in FOLLOWERS:
