@@ -56,12 +56,13 @@ its point id, mode and repetition under the same sweep hash.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import re
 import tomllib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -103,13 +104,50 @@ RESERVED_PREFIXES = ("J_", "latency_", "bound_", "loop_lateness_", "t_track", "t
 
 
 class SweepError(ValueError):
-    """A sweep that cannot run: ``source: where: reason`` (exit code 2)."""
+    """A sweep that cannot run: ``source: where: reason`` (exit code 2); with several
+    errors, one such line each (``errors``; ``source``, ``where`` and ``reason`` are the first
+    one's)."""
 
-    def __init__(self, source: str, where: str, reason: str) -> None:
-        super().__init__(f"{source}: {where}: {reason}" if where else f"{source}: {reason}")
+    def __init__(
+        self, source: str, where: str, reason: str, errors: Iterable[SweepError] = ()
+    ) -> None:
         self.source = source
         self.where = where
         self.reason = reason
+        self.errors: tuple[SweepError, ...] = tuple(errors) or (self,)
+        super().__init__("\n".join(e.line for e in self.errors) if errors else self.line)
+
+    @property
+    def line(self) -> str:
+        where, reason = self.where, self.reason
+        return f"{self.source}: {where}: {reason}" if where else f"{self.source}: {reason}"
+
+    @classmethod
+    def of(cls, errors: Iterable[SweepError]) -> SweepError:
+        """One error for them all (the only one, when there is one)."""
+        flat = [e for many in errors for e in many.errors]
+        if len(flat) == 1:
+            return flat[0]
+        return cls(flat[0].source, flat[0].where, flat[0].reason, flat)
+
+
+class _Errors:
+    """The errors of one sweep file, collected item by item (``check``: a top-level key, the
+    base, the modes, one axis) and raised together."""
+
+    def __init__(self) -> None:
+        self.found: list[SweepError] = []
+
+    @contextlib.contextmanager
+    def check(self) -> Iterator[None]:
+        try:
+            yield
+        except SweepError as exc:
+            self.found.extend(exc.errors)
+
+    def raise_any(self) -> None:
+        if self.found:
+            raise SweepError.of(self.found)
 
 
 @dataclass(frozen=True)
@@ -254,12 +292,15 @@ def _read(source: str) -> tuple[str, Path | None, dict[str, Any]]:
 class _Fields:
     """The top-level keys of a sweep file, each read with its type checked."""
 
-    def __init__(self, label: str, raw: dict[str, Any]) -> None:
+    def __init__(self, label: str, raw: dict[str, Any], errors: _Errors) -> None:
         self.label, self.raw = label, raw
         for key in raw:
             if key not in TOP_KEYS:
                 hint = did_you_mean(key, TOP_KEYS)
-                raise SweepError(label, key, f"unknown key (known: {', '.join(TOP_KEYS)}){hint}")
+                with errors.check():
+                    raise SweepError(
+                        label, key, f"unknown key (known: {', '.join(TOP_KEYS)}){hint}"
+                    )
 
     def get(self, key: str, kind: type | tuple[type, ...], default: Any, what: str) -> Any:
         value = self.raw.get(key, default)
@@ -288,30 +329,56 @@ def load_sweep(
     """Parse and check a sweep file or shipped sweep; ``modes`` and ``repetitions`` replace
     the file's. Raises SweepError. ``experiment_plan.plan`` builds (and checks) the points."""
     label, path, raw = _read(source)
-    f = _Fields(label, raw)
-    base = f.get("base", str, None, "a preset name or a scenario file (a string)")
-    if base is None:
-        raise SweepError(label, "base", "missing (a preset name or a scenario file)")
-    base_label, base_data = _base(label, path, base)
-    chosen = _modes(label, raw, modes)
-    reps = f.count("repetitions", 1, 1, repetitions)
-    seed = f.count("seed", 0, 0)
-    duration = f.positive("duration_s", "a number of seconds > 0")
-    max_util = f.get("max_utilization", (int, float), None, "a number > 0")
-    if max_util is not None and not max_util > 0:
-        raise SweepError(label, "max_utilization", f"must be > 0 (got {max_util})")
-    fixed = f.get("set", dict, {}, "a table of overrides ([set])")
-    axes = _axes(label, f.get("axis", list, [], "an array of tables ([[axis]])"))
-    zipped = f.get("zip", bool, False, "true or false")
-    if zipped and len({len(a.values) for a in axes}) > 1:
-        lens = ", ".join(f"axis {a.index}: {len(a.values)}" for a in axes)
-        raise SweepError(label, "zip", f"zipped axes need equal lengths ({lens})")
+    errors = _Errors()  # every error of the file at once, item by item
+    f = _Fields(label, raw, errors)
+    base, base_label = "", label
+    base_data: dict[str, Any] = {}
+    with errors.check():
+        base = f.get("base", str, None, "a preset name or a scenario file (a string)")
+        if base is None:
+            raise SweepError(label, "base", "missing (a preset name or a scenario file)")
+        base_label, base_data = _base(label, path, base)
+    chosen: tuple[str, ...] = ("virtual",)
+    with errors.check():
+        chosen = _modes(label, raw, modes)
+    reps = seed = 1
+    with errors.check():
+        reps = f.count("repetitions", 1, 1, repetitions)
+    with errors.check():
+        seed = f.count("seed", 0, 0)
+    duration = max_util = None
+    with errors.check():
+        duration = f.positive("duration_s", "a number of seconds > 0")
+    with errors.check():
+        max_util = f.get("max_utilization", (int, float), None, "a number > 0")
+        if max_util is not None and not max_util > 0:
+            raise SweepError(label, "max_utilization", f"must be > 0 (got {max_util})")
+    fixed: dict[str, Any] = {}
+    with errors.check():
+        fixed = f.get("set", dict, {}, "a table of overrides ([set])")
+    axes: tuple[Axis, ...] = ()
+    with errors.check():
+        axes = _axes(label, f.get("axis", list, [], "an array of tables ([[axis]])"), errors)
+    zipped = False
+    with errors.check():
+        zipped = f.get("zip", bool, False, "true or false")
+        if zipped and len({len(a.values) for a in axes}) > 1:
+            lens = ", ".join(f"axis {a.index}: {len(a.values)}" for a in axes)
+            raise SweepError(label, "zip", f"zipped axes need equal lengths ({lens})")
     default_name = path.stem if path is not None else source
+    name, description, rrd = default_name, "", False
+    with errors.check():
+        name = f.get("name", str, default_name, "a string")
+    with errors.check():
+        description = f.get("description", str, "", "a string")
+    with errors.check():
+        rrd = f.get("rrd", bool, False, "true or false")
+    errors.raise_any()
     return Sweep(
         source=label,
         path=path,
-        name=f.get("name", str, default_name, "a string"),
-        description=f.get("description", str, "", "a string"),
+        name=name,
+        description=description,
         base=base,
         base_label=base_label,
         base_data=base_data,
@@ -320,7 +387,7 @@ def load_sweep(
         seed=seed,
         duration_s=duration,
         zip=zipped,
-        rrd=f.get("rrd", bool, False, "true or false"),
+        rrd=rrd,
         max_utilization=None if max_util is None else float(max_util),
         fixed=tuple(flatten(fixed)),
         axes=axes,
@@ -359,19 +426,28 @@ def _modes(label: str, raw: dict[str, Any], modes: tuple[str, ...] | None) -> tu
     return chosen
 
 
-def _axes(label: str, axes_raw: list[Any]) -> tuple[Axis, ...]:
-    """The axes, each checked, with labels that are unique and name no result column."""
-    axes = tuple(_axis(label, k + 1, a) for k, a in enumerate(axes_raw))
+def _axes(label: str, axes_raw: list[Any], errors: _Errors) -> tuple[Axis, ...]:
+    """The axes, each checked (each one's first error collected in ``errors``), with labels
+    that are unique and name no result column."""
+    axes: list[Axis] = []
+    for k, a in enumerate(axes_raw):
+        with errors.check():
+            axes.append(_axis(label, k + 1, a))
     seen: dict[str, int] = {}
-    for a in axes:
-        if a.label in RESERVED or a.label.startswith(RESERVED_PREFIXES):
-            raise SweepError(label, f"axis {a.index}", f"label {a.label!r} names a result column")
-        if a.label in seen:
-            raise SweepError(
-                label, f"axis {a.index}", f"label {a.label!r} is used by axis {seen[a.label]}"
-            )
-        seen[a.label] = a.index
-    return axes
+    for ax in axes:
+        with errors.check():
+            if ax.label in RESERVED or ax.label.startswith(RESERVED_PREFIXES):
+                raise SweepError(
+                    label, f"axis {ax.index}", f"label {ax.label!r} names a result column"
+                )
+            if ax.label in seen:
+                raise SweepError(
+                    label,
+                    f"axis {ax.index}",
+                    f"label {ax.label!r} is used by axis {seen[ax.label]}",
+                )
+            seen[ax.label] = ax.index
+    return tuple(axes)
 
 
 def _axis(label: str, index: int, raw: Any) -> Axis:

@@ -77,3 +77,44 @@ def test_a_sweep_file_with_a_misspelt_kind_or_mode_gets_a_did_you_mean(tmp_path:
     path.write_text('base = "set-a"\nmodes = ["virtual"]\nrepetitons = 2\n')
     with pytest.raises(SweepError, match="did you mean 'repetitions'"):
         load_sweep(str(path))
+
+
+SWEEP_THREE = """\
+base = "set-a"
+mode = "virtul"
+repetitons = 2
+
+[[axis]]
+kind = "delayy"
+values = [0.001]
+
+[[axis]]
+key = "rates.control_hz"
+values = [500, 1000]
+
+[[axis]]
+key = "rates.reference_hz"
+range = {start = 1, stop = 2}
+"""
+
+
+def test_every_error_of_a_sweep_file_is_reported_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from canflock.rig.sweep import SweepError, load_sweep
+
+    path = tmp_path / "four.toml"
+    path.write_text(SWEEP_THREE)
+    with pytest.raises(SweepError) as exc:
+        load_sweep(str(path))
+    found = [(e.where, e.reason) for e in exc.value.errors]
+    assert [w for w, _ in found] == [
+        "repetitons", "mode", "axis 1 kind", "axis 3 key 'rates.reference_hz' range"
+    ]  # fmt: skip
+    assert "did you mean 'repetitions'" in found[0][1]
+    assert "did you mean 'virtual'" in found[1][1]
+    assert "did you mean 'delay'" in found[2][1]
+    assert main(["experiment", str(path)]) == 2
+    err = capsys.readouterr().err
+    for e in exc.value.errors:  # the command line says each one
+        assert e.line in err, err
