@@ -1,0 +1,198 @@
+"""Benchmark: a long run of the whole rig, and what it costs over time (issue 17's soak).
+
+Runs ``canflock demo`` with every service (broker, leader, N motors, zenoh router, bridge,
+recorder) for --minutes and, every --every seconds, reads each process's resident memory
+(/proc/<pid>/status VmRSS) and the run folder's size by kind of file. At the end it prints:
+
+- per process: RSS at the first sample after --settle seconds, at the end, and the slope of a
+  least-squares line through the samples after --settle, in MB per hour (target <= 1 MB/h);
+- disk per hour by kind (bus log, node samples, recording, other), and in all (target
+  <= 300 MB/h with the defaults);
+- J per --window seconds of the run against the lockstep simulator's J over the same window
+  (the same scenario, the same duration): each window's ratio, and their spread;
+- the nodes' overruns (from their statistics).
+
+The soak targets are issue 17's; this benchmark reports, it does not fail (exit 0 whatever the
+figures; 1 if the demo failed or left no data). A short version (--minutes 2 --window 30) is
+what a CI budget allows; the issue's figure is --minutes 30 --window 300.
+
+    .venv/bin/python bench/bench_soak.py [--minutes 30] [--window 300] [--followers 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CLI = [sys.executable, "-m", "canflock.cli"]
+KINDS = ("bus log", "node samples", "recording", "other")
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident memory of ``pid`` (MB), None once it has ended."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def kind_of(path: Path, run: Path) -> str:
+    rel = path.relative_to(run)
+    if rel.name.startswith("bus.") and rel.suffix not in (".json",):
+        return "bus log"
+    if rel.parts[0] == "nodes":
+        return "node samples"
+    if rel.suffix == ".rrd":
+        return "recording"
+    return "other"
+
+
+def disk_by_kind(run: Path) -> dict[str, int]:
+    """Bytes in the run folder by kind of file."""
+    out = dict.fromkeys(KINDS, 0)
+    for p in run.rglob("*"):
+        if p.is_file():
+            with contextlib.suppress(OSError):  # a file rotated away meanwhile
+                out[kind_of(p, run)] += p.stat().st_size
+    return out
+
+
+def slope_mb_per_h(t_s: list[float], mb: list[float]) -> float:
+    """The least-squares slope of RSS over time, MB per hour (nan with < 3 samples)."""
+    if len(t_s) < 3:
+        return math.nan
+    a, _ = np.polyfit(np.asarray(t_s), np.asarray(mb), 1)
+    return float(a * 3600.0)
+
+
+def windows_j(run: Path, window_s: float) -> list[tuple[float, float, float]]:
+    """(start s, J of the run's window, J of the lockstep run's window) per window."""
+    from canflock.control.metrics import cost_J, sync_errors
+    from canflock.control.simulate import simulate
+    from canflock.rig.scenario_file import load_rig
+
+    rig = load_rig(str(run / "scenario.toml"))
+    s = rig.scenario
+    nodes = run / "nodes"
+    leader = np.load(nodes / "leader.npz")
+    motors = [np.load(nodes / f"motor-{i}.npz") for i in range(1, s.n + 1)]
+    end = min(float(m["sample_t"][-1]) for m in motors)
+    t = np.arange(round(end / s.dt) + 1) * s.dt
+    theta = np.empty((s.n + 1, t.size))
+    theta[0] = np.interp(t, leader["ref_t"], leader["ref_theta"])
+    for i, m in enumerate(motors):
+        theta[i + 1] = np.interp(t, m["sample_t"], m["sample_theta"])
+    lock = simulate(s.replace(duration_s=float(t[-1])))
+    lt, lth = np.asarray(lock.t), np.asarray(lock.theta)
+    cfg = s.metrics
+    w = cfg.weight_for(s.n)
+    out = []
+    for a in np.arange(0.0, t[-1] - window_s / 2, window_s):
+        sl = (t >= a) & (t < a + window_s)
+        ls = (lt >= a) & (lt < a + window_s)
+        j_run = float(cost_J(sync_errors(theta[:, sl], cfg.sync_reading), t[sl], w))
+        j_lock = float(cost_J(sync_errors(lth[:, ls], cfg.sync_reading), lt[ls], w))
+        out.append((float(a), j_run, j_lock))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=30.0, help="run length (default 30)")
+    ap.add_argument("--window", type=float, default=300.0, help="J window, s (default 300)")
+    ap.add_argument("--every", type=float, default=5.0, help="sample period, s (default 5)")
+    ap.add_argument("--settle", type=float, default=60.0, help="slope from here on, s (60)")
+    ap.add_argument("--followers", type=int, default=4, help="followers (default 4)")
+    ap.add_argument("--keep", type=Path, help="keep the run folder here")
+    args = ap.parse_args()
+    seconds = args.minutes * 60.0
+    tmp = Path(tempfile.mkdtemp(prefix="canflock-soak-"))
+    run = args.keep or tmp / "run"
+    cmd = [*CLI, "demo", "--duration", f"{seconds:g}", "--followers", str(args.followers),
+           "--out", str(run)]  # fmt: skip
+    print(f"soak: {' '.join(cmd[2:])} ({args.minutes:g} min)", flush=True)
+    log = (tmp / "demo.log").open("wb")
+    demo = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    samples: dict[str, tuple[list[float], list[float]]] = {}
+    disk: list[tuple[float, dict[str, int]]] = []
+    started: float | None = None
+    pids: dict[str, int] = {}
+    while demo.poll() is None:
+        time.sleep(args.every)
+        if started is None:
+            if not (run / "started").exists():
+                continue
+            started = time.monotonic()
+            meta = json.loads((run / "pids.json").read_text())
+            pids = {k: v for k, v in meta.items() if isinstance(v, int)}
+            pids["demo"] = demo.pid
+        now = time.monotonic() - started
+        if now > seconds:  # the demo is stopping: its summary and snapshot are not the run
+            continue
+        for name, pid in pids.items():
+            mb = rss_mb(pid)
+            if mb is not None:
+                ts, ms = samples.setdefault(name, ([], []))
+                ts.append(now)
+                ms.append(mb)
+        disk.append((now, disk_by_kind(run)))
+        if len(disk) % max(1, round(60 / args.every)) == 0:
+            total = sum(disk[-1][1].values()) / 1e6
+            print(f"soak: {now / 60:5.1f} min, run folder {total:.0f} MB", flush=True)
+    log.close()
+    if demo.returncode != 0 or started is None:
+        print(f"soak: the demo failed (exit {demo.returncode}); its log: {tmp / 'demo.log'}")
+        return 1
+    ran_h = max(disk[-1][0], 1.0) / 3600.0 if disk else math.nan
+    print(f"\nRSS per process (MB; slope after {args.settle:g} s, target <= 1 MB/h):")
+    print(f"{'process':<12} {'at settle':>10} {'at end':>8} {'MB/h':>8}")
+    for name, (ts, ms) in sorted(samples.items()):
+        keep = [k for k, t in enumerate(ts) if t >= args.settle]
+        first = ms[keep[0]] if keep else math.nan
+        slope = slope_mb_per_h([ts[k] for k in keep], [ms[k] for k in keep])
+        print(f"{name:<12} {first:10.1f} {ms[-1]:8.1f} {slope:8.2f}")
+    final = disk_by_kind(run)
+    print("\ndisk per hour by kind (target <= 300 MB/h in all):")
+    for k in KINDS:
+        print(f"  {k:<13} {final[k] / 1e6 / ran_h:9.1f} MB/h   ({final[k] / 1e6:.1f} MB)")
+    print(f"  {'all':<13} {sum(final.values()) / 1e6 / ran_h:9.1f} MB/h")
+    rows = windows_j(run, args.window)
+    print(f"\nJ per {args.window:g} s window against the lockstep run:")
+    ratios = []
+    for a, j_run, j_lock in rows:
+        ratio = j_run / j_lock if j_lock > 0 else math.nan
+        ratios.append(ratio)
+        print(f"  {a:7.0f} s  J {j_run:.3e}  lockstep {j_lock:.3e}  ratio {ratio:.3f}")
+    finite = [r for r in ratios[1:] if math.isfinite(r)]  # the first window holds the transient
+    if finite:
+        print(f"  after the first window: ratio median {np.median(finite):.3f}, "
+              f"min {min(finite):.3f}, max {max(finite):.3f}")  # fmt: skip
+    over: dict[str, Any] = {}
+    for st in sorted((run / "nodes").glob("*.json")):
+        loop = json.loads(st.read_text()).get("loop") or {}
+        if "overruns" in loop:
+            over[st.stem] = loop["overruns"]
+    print(f"\noverruns: {over}")
+    print(f"run folder: {run}")
+    if args.keep is None:
+        subprocess.run(["rm", "-rf", str(run)], check=False)
+    os.sync()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
