@@ -25,7 +25,7 @@ import argparse
 import contextlib
 import json
 import math
-import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -189,8 +189,7 @@ def main() -> int:
     print(f"\noverruns: {over}")
     print(f"run folder: {run}")
     if args.keep is None:
-        subprocess.run(["rm", "-rf", str(run)], check=False)
-    os.sync()
+        shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 
