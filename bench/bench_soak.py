@@ -83,6 +83,7 @@ def windows_j(run: Path, window_s: float) -> list[tuple[float, float, float]]:
     """(start s, J of the run's window, J of the lockstep run's window) per window."""
     from canflock.control.metrics import cost_J, sync_errors
     from canflock.control.simulate import simulate
+    from canflock.nodes.summary import on_one_grid
     from canflock.rig.scenario_file import load_rig
 
     rig = load_rig(str(run / "scenario.toml"))
@@ -90,12 +91,7 @@ def windows_j(run: Path, window_s: float) -> list[tuple[float, float, float]]:
     nodes = run / "nodes"
     leader = np.load(nodes / "leader.npz")
     motors = [np.load(nodes / f"motor-{i}.npz") for i in range(1, s.n + 1)]
-    end = min(float(m["sample_t"][-1]) for m in motors)
-    t = np.arange(round(end / s.dt) + 1) * s.dt
-    theta = np.empty((s.n + 1, t.size))
-    theta[0] = np.interp(t, leader["ref_t"], leader["ref_theta"])
-    for i, m in enumerate(motors):
-        theta[i + 1] = np.interp(t, m["sample_t"], m["sample_theta"])
+    t, theta = on_one_grid(s.dt, leader, motors)
     lock = simulate(s.replace(duration_s=float(t[-1])))
     lt, lth = np.asarray(lock.t), np.asarray(lock.theta)
     cfg = s.metrics

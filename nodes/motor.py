@@ -206,7 +206,7 @@ class MotorNode(NodeBase):
                 if not math.isfinite(u):
                     u = self._law_fault(u, omega)
             else:
-                u = -self.network.stop_gain * omega / self.b_nom
+                u = self._brake(omega)
                 self._set_status(MotorStatus.SAFE_STOP)
         u = self._drive_output(u, omega)
         if not math.isfinite(u):
@@ -223,15 +223,16 @@ class MotorNode(NodeBase):
     def _drive_output(self, u: float, omega: float) -> float:
         """What the CiA 402 state lets through of the controller's u: all of it in operation
         enabled, the safe stop's braking in quick stop or fault reaction, nothing otherwise."""
-        power = self.power
-        power.warning = self.status == MotorStatus.SAFE_STOP
-        power.following = self.status == MotorStatus.RUNNING
-        out = power.output()
+        out = self.power.output()
         if out is cia402.Output.DRIVE:
             return u
         if out is cia402.Output.BRAKE:
-            return -self.network.stop_gain * omega / self.b_nom
+            return self._brake(omega)
         return 0.0
+
+    def _brake(self, omega: float) -> float:
+        """The safe stop's u: braking the speed away, u = -stop_gain omega / b."""
+        return -self.network.stop_gain * omega / self.b_nom
 
     def _advance(self, u: float, period: int) -> None:
         """The plant over one period, unless it broke (its state turned non-finite)."""
@@ -264,7 +265,7 @@ class MotorNode(NodeBase):
         self._set_status(MotorStatus.SAFE_STOP, quiet=True)
         self.emcy(EmcyCode.USER_SOFTWARE, EmcyReason.LAW_NOT_FINITE, 1 if math.isnan(u) else 2)
         self.emcy_sent += 1
-        return -self.network.stop_gain * omega / self.b_nom
+        return self._brake(omega)
 
     def _set_status(self, status: MotorStatus, quiet: bool = False) -> None:
         if status == self.status:
@@ -282,6 +283,9 @@ class MotorNode(NodeBase):
             self.emcy(EmcyCode.ERROR_RESET, EmcyReason.RESUMED)
             self.emcy_sent += 1
         self.status = status
+        # the statusword's warning (the safe stop) and following bits: set on a change only
+        self.power.warning = status == MotorStatus.SAFE_STOP
+        self.power.following = status == MotorStatus.RUNNING
 
     def _publish(self, k: int, theta: float, omega: float, u: float) -> None:
         if self.nmt_state != NmtState.OPERATIONAL:  # PDOs only in operational (CiA 301)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,21 @@ def _pct(x: np.ndarray) -> dict[str, float | None]:
     }
 
 
+def on_one_grid(
+    dt: float, leader: Mapping[str, np.ndarray], motors: Sequence[Mapping[str, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t, theta) of a run's leader and motors on one grid of step dt up to the end of the
+    shortest motor series: nodes skip the ticks they miss, so by time, not index; theta row 0
+    the leader's reference."""
+    end = min(float(a["sample_t"][-1]) for a in motors)
+    t = np.arange(round(end / dt) + 1) * dt
+    theta = np.empty((len(motors) + 1, t.size))
+    theta[0] = np.interp(t, leader["ref_t"], leader["ref_theta"])
+    for i, a in enumerate(motors):
+        theta[i + 1] = np.interp(t, a["sample_t"], a["sample_theta"])
+    return t, theta
+
+
 def summarize_run(run: Path, rig: Rig, dead: dict[str, str], duration_s: float) -> dict[str, Any]:
     """The summary of the run folder ``run`` (see the module docstring)."""
     nodes = run / "nodes"
@@ -81,13 +97,7 @@ def summarize_run(run: Path, rig: Rig, dead: dict[str, str], duration_s: float) 
     have = [a for _, a in motors if a is not None and a["sample_t"].size]
     metrics = None
     if leader is not None and len(have) == s.n and leader["ref_t"].size:
-        # nodes skip the ticks they miss: put every series on one grid (by time, not index)
-        end = min(float(a["sample_t"][-1]) for a in have)
-        t = np.arange(round(end / s.dt) + 1) * s.dt
-        theta = np.empty((s.n + 1, t.size))
-        theta[0] = np.interp(t, leader["ref_t"], leader["ref_theta"])
-        for i, a in enumerate(have):
-            theta[i + 1] = np.interp(t, a["sample_t"], a["sample_theta"])
+        t, theta = on_one_grid(s.dt, leader, have)
         u = np.vstack([_hold(t, a["sample_t"], a["sample_u"]) for a in have])
         horizon = min(float(t[-1]), s.metrics.horizon_s or math.inf)
         cfg = replace(s.metrics, horizon_s=horizon)

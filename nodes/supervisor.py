@@ -45,12 +45,7 @@ class Supervisor(NodeBase):
 
     def nmt(self, command: NmtCommand, node: int = ids.NMT_ALL) -> None:
         """Send an NMT command (CiA 301 module control) to ``node`` (0: every node)."""
-        self.send(
-            ids.NMT_ID,
-            self.codec.by_id(ids.NMT_ID).encode(
-                {"command_specifier": int(command), "node_id": int(node)}
-            ),
-        )
+        self.send(ids.NMT_ID, nmt_data(command, node))
 
     def listen(self, now: float) -> None:
         for msg, result in self.poll(now):
@@ -79,12 +74,17 @@ class Supervisor(NodeBase):
                 )
 
 
+def nmt_data(command: NmtCommand, node: int = ids.NMT_ALL) -> bytes:
+    """The NMT frame's two bytes: the command specifier and the node id (0: every node)."""
+    return codec().by_id(ids.NMT_ID).encode({"command_specifier": int(command), "node_id": node})
+
+
 def send_nmt(url: str, command: NmtCommand, node: int = ids.NMT_ALL) -> None:
     """One NMT command on the bus ``url`` (``canflock nmt``: a master's command by hand, as
     ``cansend can0 000#0100`` would); the bus's errors as ``open_bus`` raises them."""
     from canflock.sim_bus.url import open_bus
 
-    data = codec().by_id(ids.NMT_ID).encode({"command_specifier": int(command), "node_id": node})
+    data = nmt_data(command, node)
     bus = open_bus(url)
     try:
         bus.send(can.Message(arbitration_id=ids.NMT_ID, data=data, is_extended_id=False))

@@ -36,7 +36,6 @@ Presets ship in ``canflock.rig.presets``.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
 import datetime
@@ -45,7 +44,7 @@ import functools
 import json
 import tomllib
 import typing
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -61,6 +60,7 @@ from canflock.control.scenario import Initial, Rates, Scenario
 from canflock.control.topology import Topology
 from canflock.control.variation import COMPONENTS, Variation
 from canflock.rig import presets
+from canflock.rig.file_errors import Collected, FileError
 from canflock.rig.rig import Leader, Network, NetworkError, Rig
 from canflock.sim_bus.config import BusConfig
 
@@ -71,49 +71,14 @@ SECTIONS = (
 SCENARIO_KEYS = ("name", "description", "duration_s", "seed")
 
 
-class ScenarioFileError(ValueError):
+class ScenarioFileError(FileError):
     """A scenario that cannot be used: ``source: key: reason``; with several errors, one such
     line each (``errors``; ``source``, ``key`` and ``reason`` are the first one's)."""
 
-    def __init__(
-        self, source: str, key: str, reason: str, errors: Iterable[ScenarioFileError] = ()
-    ) -> None:
-        self.source = source
-        self.key = key
-        self.reason = reason
-        self.errors: tuple[ScenarioFileError, ...] = tuple(errors) or (self,)
-        super().__init__("\n".join(e.line for e in self.errors) if errors else self.line)
-
     @property
-    def line(self) -> str:
-        key, reason = self.key, self.reason
-        return f"{self.source}: {key}: {reason}" if key else f"{self.source}: {reason}"
-
-    @classmethod
-    def of(cls, errors: Iterable[ScenarioFileError]) -> ScenarioFileError:
-        """One error for them all (the only one, when there is one)."""
-        flat = [e for many in errors for e in many.errors]
-        if len(flat) == 1:
-            return flat[0]
-        return cls(flat[0].source, flat[0].key, flat[0].reason, flat)
-
-
-class _Errors:
-    """The errors of one file, collected table by table (``check``) and raised together."""
-
-    def __init__(self) -> None:
-        self.found: list[ScenarioFileError] = []
-
-    @contextlib.contextmanager
-    def check(self) -> Iterator[None]:
-        try:
-            yield
-        except ScenarioFileError as exc:
-            self.found.extend(exc.errors)
-
-    def raise_any(self) -> None:
-        if self.found:
-            raise ScenarioFileError.of(self.found)
+    def key(self) -> str:
+        """The dotted key the error is about ("" for the file as a whole)."""
+        return self.where
 
 
 def did_you_mean(word: object, choices: Iterable[str]) -> str:
@@ -321,7 +286,7 @@ def _list(data: Any, label: str, key: str) -> list[Any]:
 def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
     """The control Scenario of parsed TOML (without ``extends``); ScenarioFileError with every
     error of its tables."""
-    errors = _Errors()
+    errors = Collected(ScenarioFileError)
     for key in data:
         if key not in SECTIONS:
             errors.found.append(ScenarioFileError(
@@ -357,7 +322,9 @@ def from_dict(data: Mapping[str, Any], label: str = "scenario") -> Scenario:
         raise ScenarioFileError(label, exc.key, exc.reason) from None
 
 
-def _scenario_table(meta: Any, label: str, fields: dict[str, Any], errors: _Errors) -> None:
+def _scenario_table(
+    meta: Any, label: str, fields: dict[str, Any], errors: Collected[ScenarioFileError]
+) -> None:
     if not isinstance(meta, dict):
         raise ScenarioFileError(label, "scenario", "must be a table")
     types = {"name": str, "description": str, "duration_s": float, "seed": int}
@@ -369,7 +336,7 @@ def _scenario_table(meta: Any, label: str, fields: dict[str, Any], errors: _Erro
             fields[key] = _validate(types[key], value, label, f"scenario.{key}")
 
 
-def _variation(var: Any, label: str, errors: _Errors) -> Variation:
+def _variation(var: Any, label: str, errors: Collected[ScenarioFileError]) -> Variation:
     if not isinstance(var, dict):
         raise ScenarioFileError(label, "variation", "must be a table")
     comps = []
@@ -381,7 +348,7 @@ def _variation(var: Any, label: str, errors: _Errors) -> Variation:
     return Variation(reading=base.reading, components=tuple(comps))
 
 
-def _loads(table: Any, label: str, errors: _Errors) -> tuple[Any, ...]:
+def _loads(table: Any, label: str, errors: Collected[ScenarioFileError]) -> tuple[Any, ...]:
     out = []
     for k, x in enumerate(_list(table, label, "load")):
         with errors.check():
@@ -479,7 +446,7 @@ def load(source: str, overrides: list[str] | None = None) -> Scenario:
 def rig_from_dict(data: Mapping[str, Any], label: str = "scenario") -> Rig:
     """The whole Rig of parsed TOML: the scenario, its [bus] and [network] tables;
     ScenarioFileError with every error of every table."""
-    errors = _Errors()
+    errors = Collected(ScenarioFileError)
     parts: dict[str, Any] = {}
     with errors.check():
         parts["scenario"] = from_dict(data, label)

@@ -56,19 +56,19 @@ its point id, mode and repetition under the same sweep hash.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import re
 import tomllib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from canflock.rig import scenario_file
+from canflock.rig.file_errors import Collected, FileError
 from canflock.rig.scenario_file import did_you_mean
 
 MODES = ("virtual", "realtime", "vcan")
@@ -103,51 +103,9 @@ RESERVED = ("point", "label", "mode", "rep", "seed", "status", "error", "J", "fl
 RESERVED_PREFIXES = ("J_", "latency_", "bound_", "loop_lateness_", "t_track", "t_sync")
 
 
-class SweepError(ValueError):
+class SweepError(FileError):
     """A sweep that cannot run: ``source: where: reason`` (exit code 2); with several
-    errors, one such line each (``errors``; ``source``, ``where`` and ``reason`` are the first
-    one's)."""
-
-    def __init__(
-        self, source: str, where: str, reason: str, errors: Iterable[SweepError] = ()
-    ) -> None:
-        self.source = source
-        self.where = where
-        self.reason = reason
-        self.errors: tuple[SweepError, ...] = tuple(errors) or (self,)
-        super().__init__("\n".join(e.line for e in self.errors) if errors else self.line)
-
-    @property
-    def line(self) -> str:
-        where, reason = self.where, self.reason
-        return f"{self.source}: {where}: {reason}" if where else f"{self.source}: {reason}"
-
-    @classmethod
-    def of(cls, errors: Iterable[SweepError]) -> SweepError:
-        """One error for them all (the only one, when there is one)."""
-        flat = [e for many in errors for e in many.errors]
-        if len(flat) == 1:
-            return flat[0]
-        return cls(flat[0].source, flat[0].where, flat[0].reason, flat)
-
-
-class _Errors:
-    """The errors of one sweep file, collected item by item (``check``: a top-level key, the
-    base, the modes, one axis) and raised together."""
-
-    def __init__(self) -> None:
-        self.found: list[SweepError] = []
-
-    @contextlib.contextmanager
-    def check(self) -> Iterator[None]:
-        try:
-            yield
-        except SweepError as exc:
-            self.found.extend(exc.errors)
-
-    def raise_any(self) -> None:
-        if self.found:
-            raise SweepError.of(self.found)
+    errors, one such line each (``errors``)."""
 
 
 @dataclass(frozen=True)
@@ -292,7 +250,7 @@ def _read(source: str) -> tuple[str, Path | None, dict[str, Any]]:
 class _Fields:
     """The top-level keys of a sweep file, each read with its type checked."""
 
-    def __init__(self, label: str, raw: dict[str, Any], errors: _Errors) -> None:
+    def __init__(self, label: str, raw: dict[str, Any], errors: Collected[SweepError]) -> None:
         self.label, self.raw = label, raw
         for key in raw:
             if key not in TOP_KEYS:
@@ -329,7 +287,7 @@ def load_sweep(
     """Parse and check a sweep file or shipped sweep; ``modes`` and ``repetitions`` replace
     the file's. Raises SweepError. ``experiment_plan.plan`` builds (and checks) the points."""
     label, path, raw = _read(source)
-    errors = _Errors()  # every error of the file at once, item by item
+    errors = Collected(SweepError)  # every error of the file at once, item by item
     f = _Fields(label, raw, errors)
     base, base_label = "", label
     base_data: dict[str, Any] = {}
@@ -426,7 +384,7 @@ def _modes(label: str, raw: dict[str, Any], modes: tuple[str, ...] | None) -> tu
     return chosen
 
 
-def _axes(label: str, axes_raw: list[Any], errors: _Errors) -> tuple[Axis, ...]:
+def _axes(label: str, axes_raw: list[Any], errors: Collected[SweepError]) -> tuple[Axis, ...]:
     """The axes, each checked (each one's first error collected in ``errors``), with labels
     that are unique and name no result column."""
     axes: list[Axis] = []
