@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -41,6 +41,7 @@ from canflock.control.scenario import Scenario
 from canflock.control.simulate import Trajectory
 from canflock.control.simulate import simulate as _simulate
 from canflock.nodes.demo import DemoResult
+from canflock.nodes.samples import PART_ROWS, iter_parts, read_samples, sample_names
 from canflock.rig import scenario_file
 from canflock.rig.rig import Rig
 from canflock.rig.scenario_file import ScenarioFileError
@@ -61,6 +62,7 @@ __all__ = [
     "ScenarioFileError",
     "SweepError",
     "Trajectory",
+    "iter_samples",
     "load",
     "read_recording",
     "read_run",
@@ -116,14 +118,16 @@ def run_rig(
     launch: Literal["fork", "exec"] = "fork",
     bus: str | None = None,
     status: Callable[[str], Any] | None = None,
+    part_rows: int = PART_ROWS,
 ) -> DemoResult:
     """Run the rig as ``canflock demo`` does (the bus, the leader and one process per motor)
     for ``seconds`` (default: the scenario's duration) into the run folder ``out``; ``zenoh``
     adds the bridge and the recorder (demo.rrd), ``bus`` a real bus (``socketcan:vcan0``)
     instead of a simulated one. The result's ``exit_code`` is 0 when every node ran to the
     end; ``run`` is the folder, ``summary`` what summary.json holds, ``dead`` who died.
-    ValueError for a rig that cannot run so (e.g. a gateway hop without zenoh), PluginError (a
-    ValueError) for a plugin that does not compile or run, before anything starts."""
+    ``part_rows``: the nodes stream their samples in parts of this many rows. ValueError for
+    a rig that cannot run so (e.g. a gateway hop without zenoh), PluginError (a ValueError)
+    for a plugin that does not compile or run, before anything starts."""
     from canflock.nodes.demo import run_demo
     from canflock.rig.plugin_check import check_plugins
 
@@ -138,8 +142,9 @@ def run_rig(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     return run_demo(
-        rig, data, out, bus, None, status=status, zenoh=zenoh, screenshot=False, launch=launch
-    )
+        rig, data, out, bus, None, status=status, zenoh=zenoh, screenshot=False, launch=launch,
+        part_rows=part_rows,
+    )  # fmt: skip
 
 
 def run_sweep(
@@ -163,9 +168,10 @@ def run_sweep(
 
 @dataclass(frozen=True)
 class RunData:
-    """What a run folder holds: per node (``leader``, ``motor-1``, ...) its samples
-    (``nodes/<name>.npz``: name -> numpy array) and statistics (``nodes/<name>.json``), and
-    the run's ``summary`` (summary.json; None if the run wrote none)."""
+    """What a run folder holds: per node (``leader``, ``motor-1``, ...) its samples (name ->
+    numpy array: its parts ``nodes/<name>/part-*.npz`` as one table, or ``nodes/<name>.npz``
+    of an older run) and statistics (``nodes/<name>.json``), and the run's ``summary``
+    (summary.json; None if the run wrote none)."""
 
     folder: Path
     nodes: dict[str, dict[str, np.ndarray]]
@@ -180,14 +186,18 @@ def read_run(folder: Path) -> RunData:
     nodes_dir = folder / "nodes"
     if not nodes_dir.is_dir():
         raise FileNotFoundError(f"{folder}: not a run folder (no nodes/)")
-    nodes: dict[str, dict[str, np.ndarray]] = {}
-    for npz in sorted(nodes_dir.glob("*.npz")):
-        with np.load(npz) as f:
-            nodes[npz.stem] = {k: f[k] for k in f.files}
+    nodes = {name: read_samples(nodes_dir, name) or {} for name in sample_names(nodes_dir)}
     stats = {js.stem: json.loads(js.read_text()) for js in sorted(nodes_dir.glob("*.json"))}
     summary_path = folder / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     return RunData(folder, nodes, stats, summary)
+
+
+def iter_samples(folder: Path, name: str) -> Iterator[dict[str, np.ndarray]]:
+    """Node ``name``'s samples in ``folder`` (a run folder) part by part, for a run too long
+    to read whole: each part holds the rows of a span of the run (module
+    ``canflock.nodes.samples``); an older run's single .npz is one part."""
+    return iter_parts(Path(folder) / "nodes", name)
 
 
 def read_recording(path: Path) -> Recording:

@@ -52,7 +52,7 @@ def rss_mb(pid: int) -> float | None:
 
 def kind_of(path: Path, run: Path) -> str:
     rel = path.relative_to(run)
-    if rel.name.startswith("bus.") and rel.suffix not in (".json",):
+    if rel.name.startswith(("bus.", "bus-")) and rel.suffix not in (".json",):
         return "bus log"
     if rel.parts[0] == "nodes":
         return "node samples"
@@ -79,31 +79,16 @@ def slope_mb_per_h(t_s: list[float], mb: list[float]) -> float:
     return float(a * 3600.0)
 
 
-def windows_j(run: Path, window_s: float) -> list[tuple[float, float, float]]:
-    """(start s, J of the run's window, J of the lockstep run's window) per window."""
-    from canflock.control.metrics import cost_J, sync_errors
-    from canflock.control.simulate import simulate
-    from canflock.nodes.summary import on_one_grid
+def windows_j(run: Path, window_s: float) -> list[tuple[float, float | None, float | None]]:
+    """(start s, J of the run's window, J of the lockstep run's window) per window: the
+    run's summary read in windows of window_s (``canflock.nodes.summary``, bounded memory)."""
+    from canflock.nodes.summary import summarize_run
     from canflock.rig.scenario_file import load_rig
 
     rig = load_rig(str(run / "scenario.toml"))
-    s = rig.scenario
-    nodes = run / "nodes"
-    leader = np.load(nodes / "leader.npz")
-    motors = [np.load(nodes / f"motor-{i}.npz") for i in range(1, s.n + 1)]
-    t, theta = on_one_grid(s.dt, leader, motors)
-    lock = simulate(s.replace(duration_s=float(t[-1])))
-    lt, lth = np.asarray(lock.t), np.asarray(lock.theta)
-    cfg = s.metrics
-    w = cfg.weight_for(s.n)
-    out = []
-    for a in np.arange(0.0, t[-1] - window_s / 2, window_s):
-        sl = (t >= a) & (t < a + window_s)
-        ls = (lt >= a) & (lt < a + window_s)
-        j_run = float(cost_J(sync_errors(theta[:, sl], cfg.sync_reading), t[sl], w))
-        j_lock = float(cost_J(sync_errors(lth[:, ls], cfg.sync_reading), lt[ls], w))
-        out.append((float(a), j_run, j_lock))
-    return out
+    summary = summarize_run(run, rig, {}, math.nan, window_s=window_s)
+    windows = (summary["metrics"] or {}).get("windows", [])
+    return [(w["t0_s"], w["J"], w["J_lockstep"]) for w in windows]
 
 
 def main() -> int:
@@ -170,7 +155,11 @@ def main() -> int:
     print(f"\nJ per {args.window:g} s window against the lockstep run:")
     ratios = []
     for a, j_run, j_lock in rows:
-        ratio = j_run / j_lock if j_lock > 0 else math.nan
+        if j_run is None or not j_lock:
+            print(f"  {a:7.0f} s  J {j_run}  lockstep {j_lock}")
+            ratios.append(math.nan)
+            continue
+        ratio = j_run / j_lock
         ratios.append(ratio)
         print(f"  {a:7.0f} s  J {j_run:.3e}  lockstep {j_lock:.3e}  ratio {ratio:.3f}")
     finite = [r for r in ratios[1:] if math.isfinite(r)]  # the first window holds the transient

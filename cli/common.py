@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from canflock.nodes.errors import SetupError, fail
+from canflock.nodes.samples import PART_ROWS
 
 if TYPE_CHECKING:
     from canflock.control.scenario import Scenario
@@ -108,7 +109,25 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
     p.add_argument("--bus", help=f"{BUS_HELP} (default: the scenario's bus.url)")
     p.add_argument("--out", type=Path, help="write statistics and samples to this folder")
+    p.add_argument(
+        "--part-rows",
+        type=positive_int,
+        default=PART_ROWS,
+        metavar="N",
+        help="with --out: the samples go to <out>/<name>/part-NNNNNN.npz every N rows, so the "
+        f"node's memory stays bounded (default {PART_ROWS}, 16 s at 1 kHz)",
+    )
     add_presence_args(p)
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (got {value})")
+    return value
 
 
 def load_scenario(args: argparse.Namespace) -> Scenario:

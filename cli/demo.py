@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import BUS_HELP
+    from canflock.cli.common import BUS_HELP, positive_int
     from canflock.cli.options import deprecated_alias
     from canflock.nodes.buslog import SUFFIX_HELP
+    from canflock.nodes.samples import PART_ROWS
 
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
@@ -50,8 +52,22 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="SUFFIX",
         help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
     )
-    p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
+    p.add_argument(
+        "--duration",
+        type=duration_arg,
+        metavar="S|forever",
+        help="run this many seconds, or forever: until Ctrl-C or SIGTERM, which stop it as "
+        "cleanly as the end of a duration (default: the scenario's duration_s)",
+    )
     p.add_argument("--followers", type=int, metavar="N", help="scale the rig to N followers")
+    p.add_argument(
+        "--part-rows",
+        type=positive_int,
+        default=PART_ROWS,
+        metavar="N",
+        help="each node streams its samples to nodes/<name>/part-NNNNNN.npz every N rows, so "
+        f"its memory stays bounded for any duration (default {PART_ROWS}: 16 s at 1 kHz)",
+    )
     deprecated_alias(p, "--motors", "followers")
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
     p.add_argument(
@@ -118,9 +134,8 @@ def _run(args: argparse.Namespace) -> int:
             data = scenario_file.apply_overrides(data, args.overrides)
         if args.followers is not None:
             data = scenario_file.scale_followers(data, args.followers)
-        if args.duration is not None:
-            if not args.duration > 0:
-                raise UsageError(f"--duration: must be > 0 (got {args.duration})")
+        forever = args.duration == math.inf
+        if args.duration is not None and not forever:
             data.setdefault("scenario", {})["duration_s"] = float(args.duration)
         rig = scenario_file.rig_from_dict(data, label)
         check_plugins(rig)
@@ -156,18 +171,35 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return fail_usage(UsageError(f"--out {run}: cannot be created: {exc.strerror or exc}"))
     stop = Stop().install()
+    length = "until Ctrl-C or SIGTERM" if forever else f"{rig.scenario.duration_s:g} s"
     console.print(
-        f"canflock demo: {rig.scenario.name}, {rig.scenario.n} followers, "
-        f"{rig.scenario.duration_s:g} s, run folder {run}"
+        f"canflock demo: {rig.scenario.name}, {rig.scenario.n} followers, {length}, "
+        f"run folder {run}"
     )
     with console.status("starting") as live:
         result = run_demo(
-            rig, data, run, args.bus, None, status=live.update,
+            rig, data, run, args.bus, math.inf if forever else None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
             screenshot=not args.no_screenshot, launch=args.launch, bus_log=bus_log,
+            part_rows=args.part_rows,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code
+
+
+def duration_arg(text: str) -> float:
+    """--duration: seconds > 0, or ``forever`` (inf)."""
+    if text.strip().lower() in ("forever", "inf", "infinity"):
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a number of seconds or 'forever': {text!r}"
+        ) from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be > 0 s or 'forever' (got {text})")
+    return value
 
 
 def _not_finite_lines(nodes: dict[str, Any]) -> list[str]:

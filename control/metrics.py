@@ -227,3 +227,136 @@ def summarize(
         max_abs=max_error(e),
         diverged_at_s=diverged_at_s,
     )
+
+
+class SummaryStream:
+    """``summarize`` of a run that arrives in consecutive pieces, in bounded memory.
+
+    ``add(t, theta, u)`` takes the next samples (t increasing, continuing the previous piece);
+    ``result()`` gives the Summary ``summarize`` would give for all of them at once, up to the
+    rounding of sums taken piece by piece (J, chattering). Only the last sample and the final
+    ``steady_window_s`` are kept between pieces.
+    """
+
+    def __init__(self, config: MetricsConfig) -> None:
+        self.config = config
+        self._t0: float | None = None
+        self._t_end = -np.inf  # the last sample taken (within the horizon)
+        self._done = False  # past the horizon
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, theta, u
+        self._J: dict[str, float] = dict.fromkeys(SYNC_READINGS, 0.0)
+        self._tv: np.ndarray | None = None
+        self._max: np.ndarray | None = None
+        self._finite: np.ndarray | None = None
+        # per band: time of the sample after the last one outside (nan: none yet), and
+        # whether the latest sample was outside
+        self._after_out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._sync_after_out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._tail_t = np.empty(0)
+        self._tail_e: np.ndarray | None = None
+        self.n: int | None = None
+
+    def add(self, t: np.ndarray, theta: np.ndarray, u: np.ndarray) -> None:
+        """The next samples: t (T,), theta (n+1, T) with row 0 the reference, u (n, T)."""
+        if self._done or t.size == 0:
+            return
+        if self._t0 is None:
+            self._t0 = float(t[0])
+            self.n = theta.shape[-2] - 1
+        if self.config.horizon_s is not None:
+            end = self._t0 + self.config.horizon_s * (1 + 1e-12)
+            k = int(np.searchsorted(t, end, side="right"))
+            if k < t.size:
+                self._done = True
+                t, theta, u = t[:k], theta[..., :k], u[..., :k]
+            if t.size == 0:
+                return
+        n = theta.shape[-2] - 1
+        w = self.config.weight_for(n)
+        if self._last is not None:  # the interval joining the previous piece to this one
+            lt, lth, lu = self._last
+            t = np.concatenate(([lt], t))
+            theta = np.concatenate((lth[:, None], theta), axis=1)
+            u = np.concatenate((lu[:, None], u), axis=1)
+            first = 1
+        else:
+            first = 0
+        for r in SYNC_READINGS:
+            self._J[r] += float(cost_J(sync_errors(theta, r), t, w)) if t.size > 1 else 0.0
+        tv = np.abs(np.diff(u, axis=-1)).sum(axis=-1)
+        self._tv = tv if self._tv is None else self._tv + tv
+        e = tracking_errors(theta)[:, first:]
+        E = sync_errors(theta, self.config.sync_reading)[:, first:]
+        t_new = t[first:]
+        finite = np.isfinite(e).all(axis=-1)
+        peak = np.abs(np.nan_to_num(e)).max(axis=-1)
+        self._finite = finite if self._finite is None else self._finite & finite
+        self._max = peak if self._max is None else np.maximum(self._max, peak)
+        for b in self.config.bands_rad:
+            self._after_out[b] = _outside(self._after_out.get(b), e, t_new, b)
+            self._sync_after_out[b] = _outside(self._sync_after_out.get(b), E, t_new, b)
+        self._tail_t = np.concatenate((self._tail_t, t_new))
+        self._tail_e = e if self._tail_e is None else np.concatenate((self._tail_e, e), axis=1)
+        keep = int(np.searchsorted(self._tail_t, t_new[-1] - self.config.steady_window_s, "left"))
+        self._tail_t, self._tail_e = self._tail_t[keep:], self._tail_e[:, keep:]
+        self._last = (float(t[-1]), theta[:, -1].copy(), u[:, -1].copy())
+        self._t_end = float(t[-1])
+
+    @property
+    def J_so_far(self) -> float:
+        """J (in the configured reading) of what was added so far."""
+        return self._J[self.config.sync_reading]
+
+    def result(self, diverged_at_s: float | None = None) -> Summary:
+        """The Summary of everything added (at least one sample)."""
+        if self._t0 is None or self.n is None or self._tail_e is None:
+            raise ValueError("no samples were added")
+        assert self._tv is not None and self._max is not None and self._finite is not None
+        duration = self._t_end - self._t0
+        J = {r: float(v) if np.isfinite(v) else np.inf for r, v in self._J.items()}
+        tv = self._tv
+        start = int(np.searchsorted(self._tail_t, self._t_end - self.config.steady_window_s))
+        mean = np.abs(self._tail_e[:, start:]).mean(axis=-1)
+        return Summary(
+            horizon_s=float(duration),
+            sync_reading=self.config.sync_reading,
+            weight=self.config.weight_for(self.n),
+            J=J[self.config.sync_reading],
+            J_by_reading=J,
+            bands_rad=self.config.bands_rad,
+            t_track={b: _settled(*self._after_out[b], self._t0) for b in self.config.bands_rad},
+            t_sync={
+                b: float(np.max(_settled(*self._sync_after_out[b], self._t0), initial=0.0))
+                for b in self.config.bands_rad
+            },
+            chattering=np.where(np.isfinite(tv), tv / duration, np.inf),
+            steady=np.where(np.isfinite(mean), mean, np.inf),
+            max_abs=np.where(self._finite, self._max, np.inf),
+            diverged_at_s=diverged_at_s,
+        )
+
+
+def _outside(
+    state: tuple[np.ndarray, np.ndarray] | None, err: np.ndarray, t: np.ndarray, band: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``convergence_time``'s running state: per row, the time of the sample after the last
+    one outside the band (NaN: none outside yet) and whether the latest sample is outside."""
+    m = err.shape[0]
+    after, pending = state if state is not None else (np.full(m, np.nan), np.zeros(m, bool))
+    after, pending = after.copy(), pending.copy()
+    outside = ~(np.abs(err) <= band)
+    # a sample outside at the end of the previous piece: this piece's first sample follows it
+    after[pending] = t[0]
+    any_out = outside.any(axis=-1)
+    last = t.size - 1 - outside[:, ::-1].argmax(axis=-1)
+    inside_after = any_out & (last < t.size - 1)
+    after[inside_after] = t[np.minimum(last[inside_after] + 1, t.size - 1)]
+    pending = np.where(any_out, last == t.size - 1, False)
+    return after, pending
+
+
+def _settled(after: np.ndarray, pending: np.ndarray, t0: float) -> np.ndarray:
+    """Convergence times from ``_outside``'s state: 0 if never outside, inf if the last
+    sample is outside."""
+    tc = np.where(np.isnan(after), 0.0, after - t0)
+    return np.where(pending, np.inf, tc)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -38,6 +39,7 @@ from canflock.nodes import runfolder
 from canflock.nodes.buslog import BusLog, log_format
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
+from canflock.nodes.samples import PART_ROWS
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
 from canflock.protocol.ids import NmtCommand, NmtState
@@ -202,8 +204,9 @@ class DemoPlan:
     zenoh: bool
     view: str | None
     tag: str  # the rig's name on zenoh and the segment's name
-    duration_s: float
+    duration_s: float  # inf: until stopped
     bus_log: str = ".log"  # the bus log's format: bus<bus_log> (canflock.nodes.buslog)
+    part_rows: int = PART_ROWS  # the nodes' samples go to parts of this many rows
 
     @property
     def hop(self) -> bool:
@@ -225,6 +228,7 @@ def plan_demo(
     zenoh: bool,
     view: str | None,
     bus_log: str = ".log",
+    part_rows: int = PART_ROWS,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
     a bus log format that cannot be written)."""
@@ -239,7 +243,7 @@ def plan_demo(
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration, bus_log,
+        duration, bus_log, part_rows,
     )  # fmt: skip
 
 
@@ -258,6 +262,7 @@ def run_demo(
     clock: Clock | None = None,
     launch: Mode = "fork",
     bus_log: str = ".log",
+    part_rows: int = PART_ROWS,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -265,8 +270,9 @@ def run_demo(
     viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
     wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
-    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default)."""
-    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view, bus_log)  # before anything
+    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default);
+    ``part_rows``: the rows of the nodes' sample parts. ``duration_s`` inf: until stopped."""
+    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows)
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
@@ -385,7 +391,7 @@ class Demo:
         """The leader and every motor; pids.json names every process."""
         p = self.plan
         presence = ["--rig", p.tag, "--connect", self.endpoint] if p.zenoh else []
-        out = ["--out", str(p.run / "nodes"), *presence]
+        out = ["--out", str(p.run / "nodes"), "--part-rows", str(p.part_rows), *presence]
         spec = [("leader", ids.LEADER_NODE, ["leader", self.scenario, "--bus", p.url, *out])]
         spec += [
             (
@@ -473,8 +479,10 @@ class Demo:
         children, sup = self.children, self.sup
         dead = [c.name for c in children if c.exit_code is not None and not c.expected_exit]
         stops = sup.errors([c.node_id for c in children if c.name.startswith("motor")])
+        d = self.plan.duration_s
+        of = f"/{d:.1f} s" if math.isfinite(d) else " s (Ctrl-C stops)"
         return (
-            f"running {elapsed:5.1f}/{self.plan.duration_s:.1f} s | nodes "
+            f"running {elapsed:5.1f}{of} | nodes "
             f"{len(children) - len(dead)}/{len(children)} alive"
             f"{' (dead: ' + ', '.join(dead) + ')' if dead else ''} | "
             f"safe stop {stops} | EMCY {len(sup.emergencies)} | bus frames seen {sup.received}"

@@ -97,6 +97,7 @@ class LeaderNode(NodeBase):
         self.frames += 1
         self.j = j + 1
         self.heartbeat(now)
+        self.cut_samples()
 
     def _reference(self, t: float) -> tuple[float, float]:
         """f(t) and its speed; a profile that gives a value that is not finite or raises (a
@@ -134,10 +135,11 @@ class LeaderNode(NodeBase):
             "loop": loop,
         }
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {f"ref_{k}": v for k, v in self.log.as_dict().items()}
-        out["t0"] = np.array([self.t0 if self.t0 is not None else math.nan])
-        return out
+    def sample_logs(self) -> dict[str, SampleLog]:
+        return {"ref": self.log}
+
+    def sample_constants(self) -> dict[str, np.ndarray]:
+        return {"t0": np.array([self.t0 if self.t0 is not None else math.nan])}
 
     def report(self, loop: LoopStats | None) -> str:
         """The summary line: frames sent and the loop's timing (and a reference that was not

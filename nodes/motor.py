@@ -219,6 +219,7 @@ class MotorNode(NodeBase):
         self._advance(u, k)
         self.period = k + 1
         self.heartbeat(now)
+        self.cut_samples()
 
     def _drive_output(self, u: float, omega: float) -> float:
         """What the CiA 402 state lets through of the controller's u: all of it in operation
@@ -404,12 +405,12 @@ class MotorNode(NodeBase):
             f"{loop_line(loop)}"
         )
 
-    def arrays(self) -> dict[str, np.ndarray]:
+    def sample_logs(self) -> dict[str, SampleLog]:
         """Samples (per period) and received references (per frame) for the run folder."""
-        out = {f"sample_{k}": v for k, v in self.samples.as_dict().items()}
-        out.update({f"rx_{k}": v for k, v in self.rx_log.as_dict().items()})
-        out["t0"] = np.array([self.t0 if self.t0 is not None else math.nan])
-        return out
+        return {"sample": self.samples, "rx": self.rx_log}
+
+    def sample_constants(self) -> dict[str, np.ndarray]:
+        return {"t0": np.array([self.t0 if self.t0 is not None else math.nan])}
 
 
 def main(args: argparse.Namespace) -> int:

@@ -1,5 +1,6 @@
 """What every canflock node process shares: its bus, E2E sender and receiver, its CANopen NMT
-state and heartbeat, counters, a growing sample log, and the real-time and lockstep drivers.
+state and heartbeat, counters, its sample logs (streamed to the run folder in parts), and the
+real-time and lockstep drivers.
 
 Every node is a CANopen NMT slave (CiA 301): its first heartbeat is the boot-up message (one
 byte 0x00), then it beats its NMT state (pre-operational until the NMT master starts it);
@@ -23,6 +24,7 @@ import can
 import numpy as np
 
 from canflock.nodes.clock import Clock, SteppedClock
+from canflock.nodes.samples import SampleSink
 from canflock.nodes.scheduler import LoopStats, Scheduler
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
@@ -50,6 +52,11 @@ class SampleLog:
 
     def __len__(self) -> int:
         return self._n
+
+    def clear(self) -> None:
+        """Forget every row (the first block's memory is kept for the next ones)."""
+        del self._blocks[1:]
+        self._n = 0
 
     def array(self) -> np.ndarray:
         """(rows, columns) array of everything appended."""
@@ -92,6 +99,44 @@ class NodeBase:
         self.done = False
         self._messages: dict[int, can.Message] = {}
         self._handlers: dict[int, Callable[[can.Message, float], object]] = {}
+        self.sample_sink: SampleSink | None = None
+
+    # --- samples -----------------------------------------------------------------------------
+    def sample_logs(self) -> Mapping[str, SampleLog]:
+        """The node's sample tables by key prefix ("sample" -> its log); none by default."""
+        return {}
+
+    def sample_constants(self) -> dict[str, np.ndarray]:
+        """What every part of the node's samples carries besides its rows (``t0``)."""
+        return {}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The rows held (everything, or since the last part) and the constants, by key."""
+        out = {
+            f"{prefix}_{column}": values
+            for prefix, log in self.sample_logs().items()
+            for column, values in log.as_dict().items()
+        }
+        out.update(self.sample_constants())
+        return out
+
+    def stream_samples(self, sink: SampleSink) -> None:
+        """From now on the node's rows go to ``sink`` in parts (``canflock.nodes.samples``)."""
+        self.sample_sink = sink
+
+    def cut_samples(self, final: bool = False) -> None:
+        """Hand the rows held to the sink as one part when a table holds a part's worth (or,
+        ``final``, whatever is left; an empty final part only when it would be the first)."""
+        sink = self.sample_sink
+        logs = self.sample_logs()
+        if sink is None or not logs:
+            return
+        held = max(len(log) for log in logs.values())
+        if (held < sink.rows and not final) or (final and not held and sink.parts):
+            return
+        sink.submit(self.arrays())
+        for log in logs.values():
+            log.clear()
 
     # --- sending ---------------------------------------------------------------------------
     def send(self, frame_id: int, data: bytes) -> bool:

@@ -3,7 +3,9 @@
 Files of a run folder are written whole or not at all: to a temporary name in the same
 folder, then renamed over the target. A full disk leaves the old file (or none), never half
 of one; the caller gets the OSError and says so. Every node leaves ``nodes/<name>.json``
-(statistics) and ``nodes/<name>.npz`` (samples) when it stops (``save_outputs``).
+(statistics) when it stops (``save_outputs``); its samples are in parts beside it
+(``nodes/<name>/``, ``canflock.nodes.samples``), or ``nodes/<name>.npz`` for a node that keeps
+them in memory.
 """
 
 from __future__ import annotations
@@ -20,14 +22,17 @@ from typing import IO, Any
 import numpy as np
 
 
-def write_with(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
-    """Write ``path`` atomically through ``write(file)``; OSError (nothing left behind)."""
+def write_with(path: Path, write: Callable[[IO[bytes]], Any], sync: bool = True) -> None:
+    """Write ``path`` atomically through ``write(file)``; OSError (nothing left behind).
+
+    sync: fsync before the rename (whole after a power cut too; a kill -9 needs no fsync)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with tmp.open("wb") as fh:
             write(fh)
             fh.flush()
-            os.fsync(fh.fileno())
+            if sync:
+                os.fsync(fh.fileno())
         tmp.replace(path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -43,9 +48,9 @@ def write_text(path: Path, text: str) -> None:
     write_bytes(path, text.encode())
 
 
-def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def save_npz(path: Path, arrays: dict[str, np.ndarray], sync: bool = True) -> None:
     """``np.savez_compressed`` of ``arrays`` to ``path``, atomically."""
-    write_with(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]
+    write_with(path, lambda fh: np.savez_compressed(fh, **arrays), sync)  # type: ignore[arg-type]
 
 
 def say(text: str) -> None:
@@ -66,12 +71,14 @@ def disk_full(path: Path, reserve_bytes: int = 64 * 1024) -> bool:
 def write_outputs(
     out_dir: Path | None, name: str, stats: dict[str, Any], arrays: dict[str, np.ndarray]
 ) -> None:
-    """nodes/<name>.json (statistics) and nodes/<name>.npz (samples) in a run folder."""
+    """nodes/<name>.json (statistics) and nodes/<name>.npz (samples, unless none: a node that
+    streamed them in parts, ``canflock.nodes.samples``) in a run folder."""
     if out_dir is None:
         return
     out_dir.mkdir(parents=True, exist_ok=True)
     # samples first: a statistics file means the node's outputs are complete
-    save_npz(out_dir / f"{name}.npz", arrays)
+    if arrays:
+        save_npz(out_dir / f"{name}.npz", arrays)
     write_text(out_dir / f"{name}.json", json.dumps(stats, indent=1, default=_plain))
 
 

@@ -35,8 +35,9 @@ import numpy as np
 
 from canflock.nodes.clock import WallClock, reduce_timer_slack
 from canflock.nodes.errors import SetupError, fail
-from canflock.nodes.node import Node, run_realtime
+from canflock.nodes.node import Node, NodeBase, run_realtime
 from canflock.nodes.runfolder import save_outputs
+from canflock.nodes.samples import PART_ROWS, SampleSink
 from canflock.nodes.scheduler import LoopStats
 from canflock.nodes.stop import Stop
 from canflock.rig.rig import Rig
@@ -182,9 +183,10 @@ def _run(proc: Process, build: Callable[[Process], N], loop: Callable[[N, Proces
     from canflock.nodes.presence import clear_ready, mark_ready
     from canflock.nodes.zsession import ZenohSetupError
 
-    presence = ready = None
+    presence = ready = sink = None
     try:
         node = build(proc)
+        sink = _stream(node, proc)
         presence = _announce(proc)
         ready = mark_ready(proc.name)
         stats = loop(node, proc)
@@ -193,10 +195,34 @@ def _run(proc: Process, build: Callable[[Process], N], loop: Callable[[N, Proces
     finally:
         clear_ready(ready)
         _shutdown(proc, presence)
+        if sink is not None:
+            _last_part(node, sink)
     summary = stats.summary() if stats is not None else None
-    wrote = save_outputs(proc.args.out, proc.name, node.statistics(summary), node.arrays())
+    statistics = node.statistics(summary)
+    if sink is not None:
+        statistics["samples"] = sink.stats()
+    arrays = {} if sink is not None else node.arrays()
+    wrote = save_outputs(proc.args.out, proc.name, statistics, arrays)
+    wrote = wrote and (sink is None or not (sink.failed or sink.dropped))
     log.info("%s", node.report(stats))
     return 0 if wrote else 1
+
+
+def _stream(node: object, proc: Process) -> SampleSink | None:
+    """A CAN node with a run folder streams its samples there in parts (``nodes.samples``)."""
+    out = proc.args.out
+    if out is None or not isinstance(node, NodeBase) or not node.sample_logs():
+        return None
+    sink = SampleSink(out, proc.name, getattr(proc.args, "part_rows", PART_ROWS))
+    node.stream_samples(sink)
+    return sink
+
+
+def _last_part(node: object, sink: SampleSink) -> None:
+    """The rows not yet in a part go in the last one; the writer finishes."""
+    if isinstance(node, NodeBase):
+        node.cut_samples(final=True)
+    sink.close()
 
 
 def ticks(node: TickNode, proc: Process) -> LoopStats:

@@ -1,11 +1,18 @@
 """The summary of a demo run, from the files its nodes left in the run folder.
 
-Every node writes ``nodes/<name>.json`` (statistics) and ``nodes/<name>.npz`` (samples) when it
-stops. From them: the synchronization metrics of the control core on the followers' sampled
-angles (J, convergence, chattering), the reference latency of every frame (the leader's send
-time joined with each follower's receive time by sequence number), loop lateness, frames
-lost and rejected, and the bus's own statistics; beside them the lockstep simulator's J for
-the same scenario and horizon.
+Every node writes ``nodes/<name>.json`` (statistics) when it stops and its samples in parts
+while it runs (``canflock.nodes.samples``). From them: the synchronization metrics of the
+control core on the followers' sampled angles (J, convergence, chattering), the reference
+latency of every frame (the leader's send time joined with each follower's receive time by
+sequence number), loop lateness, frames lost and rejected, and the bus's own statistics;
+beside them the lockstep simulator's J for the same scenario and horizon.
+
+A run of up to ``WINDOW_S`` is read whole. A longer one is read window by window, in bounded
+memory whatever its length: the metrics through ``SummaryStream`` (the same figures up to the
+rounding of sums), the latencies into log-spaced histograms (percentiles to 0.1 %, the
+maximum exact). Beside the whole run's metrics the summary gives J per window, the demo's
+and the lockstep simulator's; the lockstep run covers at most ``LOCKSTEP_MAX_S`` (its
+memory grows with its length), and the J ratio compares the demo over the same span.
 """
 
 from __future__ import annotations
@@ -15,24 +22,38 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
-from canflock.control.metrics import summarize
-from canflock.control.simulate import simulate
+from canflock.control.metrics import (
+    MetricsConfig,
+    Summary,
+    SummaryStream,
+    cost_J,
+    summarize,
+    sync_errors,
+)
+from canflock.control.simulate import Trajectory, simulate
+from canflock.nodes.samples import has_samples, iter_parts, part_files, read_samples
 from canflock.rig.rig import Rig
 
-
-def _load(folder: Path, name: str) -> tuple[dict[str, Any] | None, dict[str, np.ndarray] | None]:
-    js, npz = folder / f"{name}.json", folder / f"{name}.npz"
-    stats = json.loads(js.read_text()) if js.exists() else None
-    arrays = dict(np.load(npz)) if npz.exists() else None
-    return stats, arrays
+#: the summary reads a run in windows of this many seconds (and gives J per window)
+WINDOW_S = 300.0
+#: the longest lockstep run the summary compares with
+LOCKSTEP_MAX_S = 1800.0
 
 
-def join_latency(leader: dict[str, np.ndarray], rx: dict[str, np.ndarray]) -> np.ndarray:
-    """Per received reference frame: receive time - the leader's send time of that frame.
+def _stats(folder: Path, name: str) -> dict[str, Any] | None:
+    js = folder / f"{name}.json"
+    return json.loads(js.read_text()) if js.exists() else None
+
+
+def join_latency(
+    leader: Mapping[str, np.ndarray], rx: Mapping[str, np.ndarray], aligned: bool = False
+) -> np.ndarray:
+    """Per received reference frame: receive time - the leader's send time of that frame
+    (aligned: one per receive, NaN where no send matches; else only the matched ones).
 
     Frames carry an 8-bit counter: a frame received at time r with counter c is the leader's
     latest frame with counter c sent at or before r.
@@ -46,7 +67,7 @@ def join_latency(leader: dict[str, np.ndarray], rx: dict[str, np.ndarray]) -> np
         k = np.searchsorted(times, rt[sel], side="right") - 1
         ok = k >= 0
         out[sel[ok]] = rt[sel[ok]] - times[k[ok]]
-    return out[np.isfinite(out)]
+    return out if aligned else out[np.isfinite(out)]
 
 
 def _hold(t: np.ndarray, ts: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -81,20 +102,74 @@ def on_one_grid(
     return t, theta
 
 
-def summarize_run(run: Path, rig: Rig, dead: dict[str, str], duration_s: float) -> dict[str, Any]:
-    """The summary of the run folder ``run`` (see the module docstring)."""
+def summarize_run(
+    run: Path, rig: Rig, dead: dict[str, str], duration_s: float, window_s: float = WINDOW_S
+) -> dict[str, Any]:
+    """The summary of the run folder ``run`` (see the module docstring); ``window_s``: how
+    much of it is read at a time."""
     nodes = run / "nodes"
     s = rig.scenario
-    leader_stats, leader = _load(nodes, "leader")
-    motors = [_load(nodes, f"motor-{i}") for i in range(1, s.n + 1)]
-    bus = json.loads((run / "bus.json").read_text()) if (run / "bus.json").exists() else None
+    names = [f"motor-{i}" for i in range(1, s.n + 1)]
     out: dict[str, Any] = {
         "scenario": s.name,
         "followers": s.n,
         "dead": dead,
         "duration_s": duration_s,
     }
-    have = [a for _, a in motors if a is not None and a["sample_t"].size]
+    ends = {name: _end(nodes, name) for name in ("leader", *names)}
+    per_window = max(1, round(window_s / s.dt))
+    span = max((e for e in ends.values() if e is not None), default=0.0)
+    if round(span / s.dt) + 1 <= per_window:
+        metrics, latency = _whole(nodes, names, rig)
+    else:
+        motor_ends = [ends[name] for name in names]
+        common = None if None in motor_ends or ends["leader"] is None else min(motor_ends)  # type: ignore[type-var]
+        steps = round(common / s.dt) + 1 if common is not None else 0
+        metrics, latency = _windowed(nodes, names, rig, steps, per_window)
+    out["metrics"] = metrics
+    out["latency_s"] = latency
+    out["nodes"] = {name: _stats(nodes, name) for name in ("leader", *names)}
+    bus = json.loads((run / "bus.json").read_text()) if (run / "bus.json").exists() else None
+    out["bus"] = bus["bus"] if bus else None
+    return out
+
+
+def _end(nodes: Path, name: str) -> float | None:
+    """The time of the node's last sample (its last parts only), None without samples."""
+    key = "ref_t" if name == "leader" else "sample_t"
+    for part in _last_parts(nodes, name):
+        if part[key].size:
+            return float(part[key][-1])
+    return None
+
+
+def _last_parts(nodes: Path, name: str) -> list[dict[str, np.ndarray]]:
+    """The node's parts from the last one back (only as many as it takes to find rows: the
+    last part of a node stopped right after one was cut may be empty)."""
+    files = part_files(nodes, name)
+    if not files:
+        whole = read_samples(nodes, name)
+        return [whole] if whole is not None else []
+    out = []
+    for p in reversed(files):
+        with np.load(p) as z:
+            out.append({k: z[k] for k in z.files})
+        if any(v.size for k, v in out[-1].items() if k in ("ref_t", "sample_t")):
+            break
+    return out
+
+
+def _lockstep(rig: Rig, horizon: float, cfg: MetricsConfig) -> Trajectory:
+    s = rig.scenario
+    return simulate(s.replace(duration_s=max(horizon, s.dt), metrics=cfg))
+
+
+def _whole(nodes: Path, names: list[str], rig: Rig) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """Metrics and latencies of a run read whole."""
+    s = rig.scenario
+    leader = read_samples(nodes, "leader")
+    motors = [read_samples(nodes, name) for name in names]
+    have = [a for a in motors if a is not None and a["sample_t"].size]
     metrics = None
     if leader is not None and len(have) == s.n and leader["ref_t"].size:
         t, theta = on_one_grid(s.dt, leader, have)
@@ -102,24 +177,175 @@ def summarize_run(run: Path, rig: Rig, dead: dict[str, str], duration_s: float) 
         horizon = min(float(t[-1]), s.metrics.horizon_s or math.inf)
         cfg = replace(s.metrics, horizon_s=horizon)
         m = summarize(t, theta, u, cfg)
-        lock = simulate(s.replace(duration_s=max(horizon, s.dt), metrics=cfg)).summary()
-        metrics = {
-            "demo": m.as_dict(),
-            "lockstep": lock.as_dict(),
-            "J_ratio": m.J / lock.J if lock.J > 0 else None,
-        }
-    out["metrics"] = metrics
+        lock = _lockstep(rig, horizon, cfg)
+        k1 = int(np.searchsorted(t, horizon * (1 + 1e-12), side="right")) - 1
+        metrics = _metrics(m, lock.summary(), m.J, [_window(0, k1, s.dt, m.J, lock, cfg)])
     latency: dict[str, Any] = {}
-    for i, (_st, arrays) in enumerate(motors, start=1):
+    for name, arrays in zip(names, motors, strict=True):
         if arrays is None or leader is None:
             continue
         lat = join_latency(leader, arrays)
         age = arrays["sample_ref_age"][np.isfinite(arrays["sample_ref_age"])]
-        latency[f"motor-{i}"] = {"reference": _pct(lat), "age_at_use": _pct(age)}
-    out["latency_s"] = latency
-    out["nodes"] = {
-        "leader": leader_stats,
-        **{f"motor-{i}": st for i, (st, _) in enumerate(motors, start=1)},
+        latency[name] = {"reference": _pct(lat), "age_at_use": _pct(age)}
+    return metrics, latency
+
+
+def _metrics(
+    demo: Summary, lock: Summary, demo_J_compared: float, windows: list[dict[str, Any]]
+) -> dict[str, Any]:
+    return {
+        "demo": demo.as_dict(),
+        "lockstep": lock.as_dict(),
+        "J_ratio": demo_J_compared / lock.J if lock.J > 0 else None,
+        "windows": windows,
     }
-    out["bus"] = bus["bus"] if bus else None
-    return out
+
+
+def _window(
+    k0: int, k1: int, dt: float, J: float, lock: Trajectory | None, cfg: MetricsConfig
+) -> dict[str, Any]:
+    """The J of the grid samples k0..k1 (and the interval joining k0 - 1 to k0): the demo's,
+    and where the lockstep run covers it the lockstep's."""
+    lock_J = None
+    if lock is not None and k1 < lock.t.size:
+        sl = slice(max(0, k0 - 1), k1 + 1)
+        E = sync_errors(lock.theta[:, sl], cfg.sync_reading)
+        lock_J = float(cost_J(E, lock.t[sl], cfg.weight_for(lock.scenario.n)))
+    return {
+        "t0_s": max(0, k0 - 1) * dt,
+        "t1_s": k1 * dt,
+        "J": J if math.isfinite(J) else None,
+        "J_lockstep": lock_J,
+        "J_ratio": J / lock_J if lock_J and math.isfinite(J) else None,
+    }
+
+
+class _Series:
+    """One node's samples part by part, as windows of its rows around given times."""
+
+    def __init__(self, nodes: Path, name: str, t_key: str, keys: tuple[str, ...]) -> None:
+        self._parts = iter_parts(nodes, name)
+        self.t_key, self.keys = t_key, keys
+        self.t = np.empty(0)
+        self.cols = {k: np.empty(0) for k in keys}
+        self._more = True
+
+    def covering(self, t_hi: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The rows held, read on until one lies beyond ``t_hi`` (or the parts end)."""
+        while self._more and (not self.t.size or self.t[-1] <= t_hi):
+            part = next(self._parts, None)
+            if part is None:
+                self._more = False
+                break
+            self.t = np.concatenate((self.t, part[self.t_key]))
+            for k in self.keys:
+                self.cols[k] = np.concatenate((self.cols[k], part[k]))
+        return self.t, self.cols
+
+    def forget_before(self, t_lo: float) -> None:
+        """Drop the rows before ``t_lo``, keeping the last one at or before it (for holds
+        and interpolation)."""
+        k = max(0, int(np.searchsorted(self.t, t_lo, side="right")) - 1)
+        self.t = self.t[k:]
+        self.cols = {c: v[k:] for c, v in self.cols.items()}
+
+
+def _windowed(
+    nodes: Path, names: list[str], rig: Rig, steps: int, per_window: int
+) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """Metrics and latencies of a run read window by window (bounded memory); ``steps``: the
+    common grid's length (0: a node left no samples, no metrics)."""
+    s = rig.scenario
+    latency: dict[str, Any] = {}
+    if has_samples(nodes, "leader"):
+        latency = {n: _latency_stream(nodes, n) for n in names if has_samples(nodes, n)}
+    if not steps:
+        return None, latency
+    leader = _Series(nodes, "leader", "ref_t", ("ref_theta",))
+    motors = [_Series(nodes, name, "sample_t", ("sample_theta", "sample_u")) for name in names]
+    horizon = min((steps - 1) * s.dt, s.metrics.horizon_s or math.inf)
+    last = math.floor(horizon / s.dt * (1 + 1e-12))  # the last grid sample within it
+    cfg = replace(s.metrics, horizon_s=horizon)
+    compared = replace(cfg, horizon_s=min(horizon, LOCKSTEP_MAX_S))
+    whole, part = SummaryStream(cfg), SummaryStream(compared)
+    lock = _lockstep(rig, compared.horizon_s or horizon, compared)
+    windows = []
+    for k0 in range(0, last + 1, per_window):
+        k1 = min(last, k0 + per_window - 1)
+        t = np.arange(k0, k1 + 1) * s.dt
+        theta, u = np.empty((s.n + 1, t.size)), np.empty((s.n, t.size))
+        lt, lc = leader.covering(float(t[-1]))
+        theta[0] = np.interp(t, lt, lc["ref_theta"])
+        for i, m in enumerate(motors, start=1):
+            mt, mc = m.covering(float(t[-1]))
+            theta[i] = np.interp(t, mt, mc["sample_theta"])
+            u[i - 1] = _hold(t, mt, mc["sample_u"])
+        before = whole.J_so_far
+        whole.add(t, theta, u)
+        part.add(t, theta, u)
+        windows.append(_window(k0, k1, s.dt, whole.J_so_far - before, lock, cfg))
+        for series in (leader, *motors):
+            series.forget_before(float(t[-1]))
+    return _metrics(whole.result(), lock.summary(), part.result().J, windows), latency
+
+
+class Histogram:
+    """Counts of positive durations in log-spaced bins (ratio 1.001: 0.1 %) from 100 ns to
+    100 s, the minimum and maximum exact; percentiles read from the bins."""
+
+    EDGES: Final = np.geomspace(1e-7, 100.0, int(np.log(1e9) / np.log(1.001)) + 1)
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(self.EDGES.size + 1, dtype=np.int64)
+        self.n = 0
+        self.max = -math.inf
+
+    def add(self, x: np.ndarray) -> None:
+        x = x[np.isfinite(x)]
+        if not x.size:
+            return
+        self.counts += np.bincount(np.searchsorted(self.EDGES, x), minlength=self.counts.size)
+        self.n += int(x.size)
+        self.max = max(self.max, float(x.max()))
+
+    def percentile(self, q: float) -> float:
+        """The q-th percentile: the geometric middle of its bin."""
+        rank = q / 100 * (self.n - 1)
+        k = int(np.searchsorted(np.cumsum(self.counts), rank, side="right"))
+        lo = self.EDGES[k - 1] if k > 0 else 0.0
+        hi = self.EDGES[k] if k < self.EDGES.size else self.max
+        return float(min(math.sqrt(lo * hi) if lo > 0 else hi / 2, self.max))
+
+    def summary(self) -> dict[str, float | None]:
+        if not self.n:
+            return {"p50": None, "p99": None, "max": None, "n": 0}
+        return {
+            "p50": self.percentile(50),
+            "p99": self.percentile(99),
+            "max": self.max,
+            "n": self.n,
+        }
+
+
+def _latency_stream(nodes: Path, name: str) -> dict[str, Any]:
+    """A motor's reference latency and age at use, its parts and the leader's streamed: the
+    leader's frames are held from the motor's latest receive on, with the latest send time
+    of each counter before them (which is all ``join_latency`` needs of them)."""
+    lat, age = Histogram(), Histogram()
+    leader = _Series(nodes, "leader", "ref_sent_at", ("ref_counter",))
+    before = np.full(256, np.nan)  # per 8-bit counter: its latest send before the rows held
+    for part in iter_parts(nodes, name):
+        age.add(part["sample_ref_age"])
+        rt = part["rx_rx_timestamp"]
+        if not rt.size:
+            continue
+        st, sc = leader.covering(float(rt[-1]))
+        got = join_latency({"ref_sent_at": st, "ref_counter": sc["ref_counter"]}, part, True)
+        miss = ~np.isfinite(got)
+        sent = before[part["rx_counter"][miss].astype(np.int64) & 0xFF]
+        got[miss] = np.where(sent <= rt[miss], rt[miss] - sent, np.nan)
+        lat.add(got)
+        k = max(0, int(np.searchsorted(st, rt[-1], side="right")) - 1)
+        np.fmax.at(before, sc["ref_counter"][:k].astype(np.int64) & 0xFF, st[:k])
+        leader.forget_before(float(rt[-1]))
+    return {"reference": lat.summary(), "age_at_use": age.summary(), "resolution": "0.1 %"}

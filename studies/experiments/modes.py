@@ -111,10 +111,11 @@ def measured_result(mode: str, run: Path, rig: Rig, summary: dict[str, Any]) -> 
     by counter (``summary.join_latency``); loop lateness only as each node's percentiles
     (``extra["loop_lateness"]``): the nodes keep no per-tick lateness, so loop_lateness_s is
     None."""
+    from canflock.nodes.samples import read_samples
     from canflock.nodes.summary import join_latency
 
     nodes = run / "nodes"
-    leader = dict(np.load(nodes / "leader.npz"))
+    leader = read_samples(nodes, "leader") or {}
     latency: dict[int, np.ndarray] = {}
     lateness: dict[int, dict[str, float | None]] = {}
     safe = rejected = lost_rx = 0
@@ -124,9 +125,9 @@ def measured_result(mode: str, run: Path, rig: Rig, summary: dict[str, Any]) -> 
         if st and st.get("loop") and st["loop"].get("overrun_share") is not None
     ]
     for i in range(1, rig.scenario.n + 1):
-        npz = nodes / f"motor-{i}.npz"
-        if npz.exists():
-            latency[i] = join_latency(leader, dict(np.load(npz)))
+        arrays = read_samples(nodes, f"motor-{i}")
+        if arrays is not None and leader:
+            latency[i] = join_latency(leader, arrays)
         st = summary["nodes"].get(f"motor-{i}") or {}
         loop = st.get("loop") or {}
         lateness[i] = {q: loop.get(f"lateness_{q}_s") for q in ("p50", "p99", "max")}

@@ -21,6 +21,7 @@ import can
 import numpy as np
 
 from canflock.nodes.buslog import find_bus_log, log_format, read_frames
+from canflock.nodes.samples import SamplesError, read_samples
 from canflock.protocol.codec import codec
 from canflock.protocol.ids import REFERENCE_ID, MotorStatus
 from canflock.rig.rig import Rig
@@ -207,14 +208,10 @@ def followers(run: Path, n: int) -> list[Follower]:
     for i in range(1, n + 1):
         name = f"motor-{i}"
         stats = load_json(run / "nodes" / f"{name}.json")
-        npz = run / "nodes" / f"{name}.npz"
-        arrays = None
-        if npz.exists():
-            try:
-                with np.load(npz) as z:
-                    arrays = {k: z[k] for k in z.files}
-            except Exception:
-                arrays = None
+        try:
+            arrays = read_samples(run / "nodes", name)
+        except SamplesError:
+            arrays = None
         out.append(Follower(name, stats, arrays))
     return out
 

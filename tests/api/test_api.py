@@ -20,7 +20,7 @@ from tests.recording import rig as fake_rig
 STABLE = {
     "DemoResult", "Loaded", "Recording", "RecordingError", "Rig", "RunData", "Scenario",
     "ScenarioFileError", "SweepError", "Trajectory",
-    "load", "read_recording", "read_run", "run_rig", "run_sweep", "simulate",
+    "iter_samples", "load", "read_recording", "read_run", "run_rig", "run_sweep", "simulate",
 }  # fmt: skip
 RIG = ["rates.control_hz=250", "network.extrapolate_s=0.5"]
 
@@ -72,7 +72,7 @@ def test_a_bad_source_is_a_scenario_file_error(source: str, overrides: tuple[str
 
 def test_run_rig_on_the_simulated_bus(tmp_path: Path) -> None:
     loaded = api.load("set-a", RIG)
-    result = api.run_rig(loaded, tmp_path / "run", 2.0, zenoh=False)
+    result = api.run_rig(loaded, tmp_path / "run", 2.0, zenoh=False, part_rows=100)
     assert result.exit_code == 0, (result.dead, result.warnings)
     assert result.dead == {} and result.run == tmp_path / "run"
     assert loaded.data["scenario"].get("duration_s") != 2.0  # the caller's data is untouched
@@ -84,6 +84,12 @@ def test_run_rig_on_the_simulated_bus(tmp_path: Path) -> None:
         assert samples and all(isinstance(v, np.ndarray) for v in samples.values())
         assert max(v.size for v in samples.values()) > 100, f"motor-{i}"
         assert f"motor-{i}" in run.stats
+        parts = list(api.iter_samples(result.run, f"motor-{i}"))
+        assert len(parts) >= 3  # 100 rows each at 250 Hz over 2 s: read back as one
+        np.testing.assert_array_equal(
+            np.concatenate([p["sample_t"] for p in parts]), samples["sample_t"]
+        )
+        assert np.all(np.diff(samples["sample_t"]) > 0)  # in order, none twice
     assert "leader" in run.nodes
 
 

@@ -26,6 +26,7 @@ import numpy as np
 import tomli_w
 
 from canflock.nodes.launch import NodeProcess
+from canflock.nodes.samples import read_samples
 from canflock.protocol import cia402, ids
 from canflock.rig import scenario_file
 from tests.launching import exit_codes, launcher
@@ -169,7 +170,8 @@ def check(seen: Seen, rig: Rig, wait_s: float) -> None:
         (0x2200, f"Controller gains.{GAIN}", VALUE)
     ], writes
     assert st["sdo"]["aborts"] == {} and st["sdo"]["errors"] == 0
-    a = np.load(rig.out / f"motor-{MOTOR}.npz")
+    a = read_samples(rig.out, f"motor-{MOTOR}")
+    assert a is not None
     t = a["t0"][0] + a["sample_t"]
     u, status = a["sample_u"], a["sample_status"]
     after = (t > writes[0]["t"]) & (status != ids.MotorStatus.SAFE_STOP)

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from canflock.control.topology import star
+from canflock.nodes.samples import read_samples
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.recording.read import read_rrd
@@ -67,12 +68,14 @@ CONVERGED_RAD = 0.02  # median |e_i| over the last second of a converged followe
 def tracking_errors(out: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per follower: (t, e_i = theta_0 - theta_i) at its samples, against the reference the
     leader sent (interpolated; both on the start command's time origin)."""
-    leader = np.load(out / "nodes" / "leader.npz")
+    leader = read_samples(out / "nodes", "leader")
+    assert leader is not None
     errors = {}
-    for npz in sorted((out / "nodes").glob("motor-*.npz")):
-        m = np.load(npz)
+    for js in sorted((out / "nodes").glob("motor-*.json")):
+        m = read_samples(out / "nodes", js.stem)
+        assert m is not None, js.stem
         t = m["sample_t"]
-        errors[npz.stem] = (
+        errors[js.stem] = (
             t,
             np.interp(t, leader["ref_t"], leader["ref_theta"]) - m["sample_theta"],
         )
@@ -164,8 +167,9 @@ def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
     assert len(frames) == s["bus"]["frames"] - s["bus"]["lost_frames"]
     for name in ("leader", "motor-1", "motor-4"):
         assert (out / "nodes" / f"{name}.json").exists()
-        assert (out / "nodes" / f"{name}.npz").exists()
-    rx = np.load(out / "nodes" / "motor-1.npz")["rx_counter"]
+        assert (out / "nodes" / name / "part-000000.npz").exists()
+        assert not (out / "nodes" / f"{name}.npz").exists()  # streamed in parts instead
+    rx = read_samples(out / "nodes", "motor-1")["rx_counter"]  # type: ignore[index]
     lat = s["latency_s"]["motor-1"]["reference"]
     assert lat["n"] == rx.size > 0  # one per received reference frame, each joined by counter
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
@@ -353,7 +357,7 @@ def test_injected_bad_crc_and_replayed_frames_are_rejected(
         assert rejected.get("bad_crc", 0) >= 20
         assert rejected.get("repeated", 0) + rejected.get("skipped", 0) >= 20
         assert s["nodes"][f"motor-{i}"]["final_status"] in ("RUNNING", "EXTRAPOLATING")
-        u = np.load(out / "nodes" / f"motor-{i}.npz")["sample_u"]
+        u = read_samples(out / "nodes", f"motor-{i}")["sample_u"]  # type: ignore[index]
         assert u.size and np.isfinite(u).all()
 
 

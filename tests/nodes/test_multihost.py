@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 
 from canflock.host.netns import Netns, NetnsError, check_permitted, list_namespaces, star
+from canflock.nodes.samples import read_samples
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.recording.read import read_rrd
@@ -320,7 +321,8 @@ def test_multihost_rig_cut_and_restore(net: tuple[Netns, dict[str, str]], tmp_pa
         assert stats["final_status"] in ("RUNNING", "EXTRAPOLATING"), stats
         assert stats["frames"]["accepted"] > 0 and stats["safe_stops"] >= 1, stats
         assert stats["emcy_sent"] >= 1, stats
-        s = np.load(out["b"] / f"motor-{n}.npz")
+        s = read_samples(out["b"], f"motor-{n}")
+        assert s is not None
         status = s["sample_status"]
         stops = np.flatnonzero(status == SAFE_STOP)
         assert stops.size > 0, f"motor-{n}: no SAFE_STOP sample"

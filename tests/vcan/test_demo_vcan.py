@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from canflock.nodes.samples import read_samples
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
 from canflock.protocol.e2e import e2e_crc
@@ -117,9 +118,9 @@ def test_the_rig_runs_and_converges_on_real_vcan(run: Run) -> None:
     # (ratio 1) or diverges (above 1); on the host the ratio is about 0.01
     assert np.isfinite(demo["J"]) and demo["J"] > 0
     assert max(demo["steady_state_error_rad"]) < 0.1
-    leader = np.load(run.out / "nodes" / "leader.npz")
+    leader = read_samples(run.out / "nodes", "leader")
     for i in FOLLOWERS:
-        node = np.load(run.out / "nodes" / f"motor-{i}.npz")
+        node = read_samples(run.out / "nodes", f"motor-{i}")
         t, theta = node["sample_t"], node["sample_theta"]
         ref = np.interp(t, leader["ref_t"], leader["ref_theta"])
         closed = np.mean(np.abs(ref - theta))
@@ -140,7 +141,7 @@ def test_latency_uses_kernel_receive_timestamps(run: Run) -> None:
             stamps.append(float(m.group(1)))
     assert stamps
     for i in FOLLOWERS:
-        rx = np.load(run.out / "nodes" / f"motor-{i}.npz")["rx_rx_timestamp"]
+        rx = read_samples(run.out / "nodes", f"motor-{i}")["rx_rx_timestamp"]
         assert len(rx) > 100
         # candump prints whole microseconds of the stamp python-can reads in nanoseconds, and
         # a float64 epoch time holds 0.24 us: the same stamp is within 1 us + 2 ulp
@@ -185,11 +186,11 @@ def _near(values: np.ndarray, logged: np.ndarray, tol: float) -> np.ndarray:
 def test_cantools_decodes_the_candump_log_to_what_the_nodes_logged(run: Run) -> None:
     frames = _decoded(run.candump)
     q = 0.5e-7 + 1e-12  # half the DBC's angle quantum, 1e-7 rad
-    leader = np.load(run.out / "nodes" / "leader.npz")
+    leader = read_samples(run.out / "nodes", "leader")
     sent = np.array([f["angle_rad"] for f in frames["Reference"]])
     assert _near(leader["ref_theta"], sent, q).all()  # every reference the leader logged
     for i in FOLLOWERS:
-        theta = np.load(run.out / "nodes" / f"motor-{i}.npz")["sample_theta"]
+        theta = read_samples(run.out / "nodes", f"motor-{i}")["sample_theta"]
         states = np.array([f["angle_rad"] for f in frames[f"State_{i}"]])
         assert len(states) > 100
         assert _near(states, theta, q).all()  # every State frame is a logged angle
@@ -197,11 +198,11 @@ def test_cantools_decodes_the_candump_log_to_what_the_nodes_logged(run: Run) -> 
 
 def test_frames_injected_with_can_utils_are_rejected_and_counted(run: Run) -> None:
     frames = _decoded(run.candump)
-    assert len(frames["Reference"]) >= len(np.load(run.out / "nodes" / "leader.npz")["ref_t"])
+    assert len(frames["Reference"]) >= len(read_samples(run.out / "nodes", "leader")["ref_t"])
     for i in FOLLOWERS:
         node = run.summary["nodes"][f"motor-{i}"]
         rejected = node["frames"]["rejected"]
         assert rejected.get("bad_crc", 0) >= BAD_CRC + RANDOM * 0.9
         assert sum(rejected.values()) >= BAD_CRC + RANDOM
-        u = np.load(run.out / "nodes" / f"motor-{i}.npz")["sample_u"]
+        u = read_samples(run.out / "nodes", f"motor-{i}")["sample_u"]
         assert np.isfinite(u).all()
