@@ -110,12 +110,13 @@ class NormalRun:
 @pytest.fixture(scope="module")
 def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[NormalRun]:
     """Experiment 2 with set A (reading b1), 4 followers, with the bridge and the recorder:
-    started for 60 s, its sockets read from /proc while it runs, and stopped after a few
-    seconds by SIGINT, as Ctrl-C stops it."""
+    started to run forever (samples in parts of 500 rows: 2 s at 250 Hz), its sockets read
+    from /proc while it runs, and stopped after a few seconds by SIGTERM, as a service
+    manager stops it (SIGINT, Ctrl-C, is the other tests')."""
     out = tmp_path_factory.mktemp("demo")
     run_dir = tmp_path_factory.mktemp("sockets")
     env = {**os.environ, "CANFLOCK_RUN_DIR": str(run_dir)}
-    proc = start_demo(out, "set-a", "--duration", "60", *RIG, env=env)
+    proc = start_demo(out, "set-a", "--duration", "forever", "--part-rows", "500", *RIG, env=env)
     try:
         pids = wait_started(out, proc)
         listening, unix = open_sockets(
@@ -125,7 +126,7 @@ def normal_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[NormalRun]:
         unix_dirs = {d: (os.stat(d).st_uid, stat.S_IMODE(os.stat(d).st_mode)) for d in dirs}
         time.sleep(4.0)  # the run: any length does; it converges within a second
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)
     code, text = finish(proc)
     yield NormalRun(out, code, text, run_dir, listening, unix, unix_dirs)
 
@@ -362,12 +363,20 @@ def test_injected_bad_crc_and_replayed_frames_are_rejected(
 
 
 @NORMAL_RUN
-def test_sigint_stops_the_rig_cleanly_with_a_summary(normal_run: NormalRun) -> None:
+def test_sigterm_stops_an_endless_run_cleanly_with_a_summary(normal_run: NormalRun) -> None:
     out, code, text = normal_run.out, normal_run.code, normal_run.text
     assert code == 0, text
+    assert "until Ctrl-C or SIGTERM" in text
     s = json.loads((out / "summary.json").read_text())
-    assert s["dead"] == {} and s["duration_s"] < 60  # stopped by the signal, not the duration
+    assert s["dead"] == {} and math.isfinite(s["duration_s"])
     assert all(s["nodes"][f"motor-{i}"] is not None for i in range(1, 5))
+    for name in ("leader", *(f"motor-{i}" for i in range(1, 5))):
+        st = s["nodes"][name]["samples"]
+        assert st["parts"] >= 2 and st["failed"] == st["dropped"] == 0, (name, st)
+        assert len(list((out / "nodes" / name).glob("part-*.npz"))) == st["parts"]
+    # the summary joined every received reference across the parts, as one run
+    rx = read_samples(out / "nodes", "motor-2")
+    assert rx is not None and s["latency_s"]["motor-2"]["reference"]["n"] == rx["rx_counter"].size
     assert (out / "bus.log").stat().st_size > 0
     assert (out / "demo.rrd").stat().st_size > 0 and (out / "demo.png").exists()
 
