@@ -78,7 +78,8 @@ class DemoResult:
     summary: dict[str, Any] | None
     dead: dict[str, str] = field(default_factory=dict)
     missed_start: list[str] = field(default_factory=list)
-    emcy: list[dict[str, Any]] = field(default_factory=list)
+    emcy: list[dict[str, Any]] = field(default_factory=list)  # the newest EMCY_KEPT
+    emcy_total: int = 0  # every EMCY seen
     warnings: list[str] = field(default_factory=list)  # what went wrong beside the run
     picture: str | None = None  # how demo.png was made (canflock.recording.snapshot)
 
@@ -493,7 +494,7 @@ class Demo:
         """Stop everything in order, take the picture, summarize."""
         result, run = self.result, self.plan.run
         self._stop_nodes()
-        result.emcy = list(self.sup.emergencies)
+        result.emcy, result.emcy_total = list(self.sup.emergencies), len(self.sup.emergencies)
         with contextlib.suppress(can.CanError):
             self.sup.bus.shutdown()
         if self.writer is not None:
@@ -545,6 +546,7 @@ class Demo:
 
             summary = summarize_run(run, self.plan.rig, result.dead, ran)
             summary["emcy"] = result.emcy
+            summary["emcy_total"] = result.emcy_total
             summary["missed_start"] = result.missed_start
             try:
                 text = json.dumps(summary, indent=1, default=str)

@@ -26,8 +26,9 @@ import numpy as np
 
 from canflock.nodes.clock import Clock
 
-#: Samples kept exactly before the statistics switch to a uniform reservoir of this size.
-CAPACITY = 1_000_000
+#: Samples kept exactly before the statistics switch to a uniform reservoir of this size
+#: (65 s at 1 kHz; 512 KiB each for lateness and work time, so a day-long loop stays flat)
+CAPACITY = 65_536
 
 
 @dataclass(frozen=True, slots=True)

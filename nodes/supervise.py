@@ -95,7 +95,7 @@ class _Watch:
             if node in self.config.nodes and self._stamp.get(node) != t:
                 self._stamp[node] = t
                 self.last[node] = now
-        for e in self.sup.emergencies[self._emcy :]:
+        for e in self.sup.emergencies.since(self._emcy):
             name = self.config.nodes.get(e["node"], f"node {e['node']}")
             self.say(f"EMCY from {name}: code 0x{e['code']:04X}, reason {e['reason']}")
         self._emcy = len(self.sup.emergencies)

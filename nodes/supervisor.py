@@ -11,7 +11,8 @@ bus, trying again while the bus is not there yet.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import can
@@ -28,6 +29,34 @@ JOIN_RETRY_S = 0.05  # a bus that is not there yet is tried again this often
 JOIN_TIMEOUT_S = 20.0  # the demo's supervisor gives its broker this long to start
 
 
+#: the newest emergencies a supervisor keeps (it counts them all)
+EMCY_KEPT = 1000
+
+
+class EmcyLog:
+    """The emergencies a supervisor saw: the newest ``keep`` of them, and how many in all
+    (bounded for any duration). ``since(k)``: those after the first k (the ones still kept)."""
+
+    def __init__(self, keep: int = EMCY_KEPT) -> None:
+        self._kept: deque[dict[str, Any]] = deque(maxlen=keep)
+        self.total = 0
+
+    def append(self, e: dict[str, Any]) -> None:
+        self._kept.append(e)
+        self.total += 1
+
+    def since(self, k: int) -> list[dict[str, Any]]:
+        new = min(self.total - k, len(self._kept))
+        return list(self._kept)[len(self._kept) - new :] if new > 0 else []
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return iter(self._kept)
+
+    def __len__(self) -> int:
+        """The emergencies seen in all (not only those kept)."""
+        return self.total
+
+
 class Supervisor(NodeBase):
     """The supervisor's own node on the bus: heartbeats, emergencies, commands."""
 
@@ -36,7 +65,7 @@ class Supervisor(NodeBase):
         self.seen: dict[int, tuple[float, int]] = {}  # node -> (time, NMT state) of its beat
         self.boot_ups: dict[int, int] = {}  # node -> boot-up messages seen
         self.in_error: dict[int, bool] = {}  # node -> its last EMCY's error register was set
-        self.emergencies: list[dict[str, Any]] = []
+        self.emergencies = EmcyLog()
         self.writer: can.Listener | None = None
 
     def errors(self, nodes: Sequence[int]) -> int:

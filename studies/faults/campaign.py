@@ -385,7 +385,7 @@ class Watch:
             self._next_monitor = now + MONITOR_S
             self._bus_monitor(ctx, now)
         sup = ctx.sup
-        for e in sup.emergencies[self._emcy_seen :]:
+        for e in sup.emergencies.since(self._emcy_seen):
             name = "leader" if e["node"] == 0 else f"motor-{e['node']}"
             if e["reason"] == EmcyReason.REFERENCE_TIMEOUT:
                 self._event(e["time"], f"EMCY safe stop:{name}")

@@ -3,6 +3,7 @@ failures, and readers (the summary included) that take the parts as one run."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -86,7 +87,9 @@ def test_a_node_that_never_ticked_leaves_one_empty_part(tmp_path: Path, node: Lo
     node.cut_samples(final=True)  # nothing held and a part exists: no second empty part
     sink.close()
     got = read_samples(tmp_path, "logger")
-    assert got is not None and got["sample_t"].size == 0 and len(part_files(tmp_path, "logger")) == 1
+    assert (
+        got is not None and got["sample_t"].size == 0 and len(part_files(tmp_path, "logger")) == 1
+    )
 
 
 def test_without_a_sink_the_node_keeps_everything_as_before(node: Logger) -> None:
@@ -210,9 +213,9 @@ def _fake_run(tmp_path: Path, rows: int) -> tuple[Path, object]:
         sink = SampleSink(nodes, name, rows)
         n_main = next(iter(table.values())).size
         prefix = "ref" if name == "leader" else "sample"
-        cuts = list(range(0, n_main, rows)) + [n_main]
+        cuts = [*list(range(0, n_main, rows)), n_main]
         rx_cuts = np.linspace(0, table.get("rx_counter", np.empty(0)).size, len(cuts)).astype(int)
-        for j, (a, b) in enumerate(zip(cuts, cuts[1:], strict=False)):
+        for j, (a, b) in enumerate(itertools.pairwise(cuts)):
             part = {c: v[a:b] for c, v in table.items() if c.startswith(prefix)}
             if name != "leader":
                 r0, r1 = rx_cuts[j], rx_cuts[j + 1]
@@ -263,3 +266,15 @@ def test_the_windowed_summary_says_when_a_node_left_no_samples(tmp_path: Path) -
     assert got["metrics"] is None
     assert set(got["latency_s"]) == {"motor-1", "motor-3", "motor-4"}
     assert math.isfinite(got["latency_s"]["motor-1"]["reference"]["p50"])
+
+
+def test_the_supervisors_emergencies_are_bounded_and_counted() -> None:
+    from canflock.nodes.supervisor import EmcyLog
+
+    log = EmcyLog(keep=3)
+    for k in range(5):
+        log.append({"k": k})
+    assert len(log) == 5 and [e["k"] for e in log] == [2, 3, 4]
+    assert [e["k"] for e in log.since(3)] == [3, 4]
+    assert [e["k"] for e in log.since(0)] == [2, 3, 4]  # the older ones are no longer kept
+    assert log.since(5) == []
