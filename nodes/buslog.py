@@ -11,10 +11,15 @@ writer runs a thread of its own that cannot report a full disk.
 
 - Text formats: the records go to memory and are written to the file every ``flush_s`` (and
   when a megabyte is pending, and at the end) in one piece, so the file always ends at a
-  record boundary and a kill -9 costs at most the last ``flush_s`` of the log. A compressed
-  log is one gzip stream, sync-flushed at each write: after a kill -9 it reads back up to the
-  last write, without its trailer (``zcat`` says "unexpected end of file"; canflock's readers
-  take the frames before it). .asc lacks its closing "End TriggerBlock" line then.
+  record boundary and a kill -9 costs at most the last ``flush_s`` of the log. .asc lacks its
+  closing "End TriggerBlock" line then.
+- A compressed log (``.log.gz``, ...) writes each of those pieces as one complete gzip member
+  (RFC 1952 allows a file of many; ``gzip.open``, ``zcat`` and ``can.LogReader`` read them as
+  one stream), in one write, so the file always ends at a member boundary and reads back whole
+  after a kill -9. The cost against one stream: on the demo's 60 s bus log (11.0 MB candump,
+  36 kB per flush of 0.2 s) level 6 gives 2.389 MB against 2.374 MB for one stream (+0.65 %;
+  ``gzip -6`` 2.37 MB), at 0.6 s of CPU per minute of bus; the cost grows on a quieter bus
+  (members of 8 kB: +2 %, of 2 kB: +13 %).
 - ``.blf``: python-can packs records into compressed containers of 128 KiB; the containers
   filled so far go to the file as the text formats' records do, the last one and the
   header's counts at the end. A kill -9 leaves the whole containers written so far
@@ -25,6 +30,21 @@ writer runs a thread of its own that cannot report a full disk.
 - A write that fails (ENOSPC, EIO, ...) truncates the file back to the last complete write,
   stops logging and says so once; the frames not logged from then on are counted
   (``stats()``), never raised into the bus.
+
+Rotation (``Rotation``, ``parse_rotation``: ``--log-rotate 1h``, ``256MB``, ``1h,1GiB``): the
+log is a sequence of segments ``<stem>-0000<suffix>``, ``<stem>-0001<suffix>``, ... (bus.log
+rotated: bus-0000.log, bus-0001.log; python-can picks the format from the suffix as ever),
+each a whole file of its format: at a rollover the segment gets its end (the .asc end line,
+the .blf last container and counts, the .mf4 file) and is closed, and the next one opened
+(a failing write there stops logging as any other). A segment ends before the first frame
+whose bus timestamp is ``every_s`` or more after the segment's first frame (the frames' time,
+not the wall clock's), or once ``max_bytes`` of it are on the disk (checked at each write, so
+a segment may exceed it by one write), whichever comes first; as python-can's
+``SizedRotatingLogger`` does, the checks run as each frame arrives (``should_rollover``,
+``do_rollover``). Without rotation the log is the one file of the given name. A log starts
+by removing the segments (and, rotating, the one file) an earlier log of the same name left.
+``bus_log_files`` finds a run's segments in order (or its one file), and ``read_frames``
+reads them as one log.
 
 The channel column is the segment's name (``channel``): every frame is written with it (the
 frame itself is left as it was). .log and .txt keep the name; .csv has no channel column; the
@@ -37,10 +57,13 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
+import math
 import os
+import re
 import time
 import zlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -50,6 +73,7 @@ from can.util import channel2int, len2dlc
 from canflock.nodes import runfolder
 
 BUFFER_BYTES = 1 << 20
+GZIP_LEVEL = 6  # as gzip's default: level 9 is 6 % smaller and takes 1.7 times the CPU
 
 #: every suffix a bus log may have and what it is (the --log help lists them from here)
 TEXT_FORMATS: Final[Mapping[str, str]] = {
@@ -79,7 +103,109 @@ SUFFIX_HELP: Final = (
 
 
 class BusLogError(ValueError):
-    """A bus log file name whose format canflock cannot write (one sentence, with the fix)."""
+    """A bus log canflock cannot write as asked: a file name whose format it does not write,
+    a rotation it does not understand (one sentence, with the fix)."""
+
+
+#: the --log-rotate help of every command that writes a bus log
+ROTATE_HELP: Final = (
+    "start the next segment <stem>-NNNN<suffix> (bus-0000.log, bus-0001.log, ...) after SPEC: "
+    "a span of bus time (600s, 30min, 1h, 1d), a size on disk (256MB, 1GiB; kB, MB, GB are "
+    "powers of 1000, KiB, MiB, GiB of 1024), or both, whichever comes first (1h,1GiB); "
+    "0 or off: never, one file (default off)"
+)
+_TIME_UNITS: Final = {"s": 1.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
+_SIZE_UNITS: Final = {
+    "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
+    "kib": 1 << 10, "mib": 1 << 20, "gib": 1 << 30, "tib": 1 << 40,
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Rotation:
+    """When a bus log starts its next segment (see the module docstring): once ``max_bytes``
+    of the segment are on the disk, or before a frame ``every_s`` seconds of bus time after
+    the segment's first; None: not by that. ``Rotation()`` never rotates."""
+
+    max_bytes: int | None = None
+    every_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_bytes is not None and not self.max_bytes > 0:
+            raise BusLogError(f"log rotation: max_bytes must be > 0 (got {self.max_bytes})")
+        if self.every_s is not None and not (self.every_s > 0 and math.isfinite(self.every_s)):
+            raise BusLogError(f"log rotation: every_s must be > 0 (got {self.every_s})")
+
+    @property
+    def on(self) -> bool:
+        return self.max_bytes is not None or self.every_s is not None
+
+    def spec(self) -> str:
+        """The spec ``parse_rotation`` reads back as this rotation ("3600s,268435456B")."""
+        parts = [] if self.every_s is None else [f"{self.every_s:.17g}s"]
+        parts += [] if self.max_bytes is None else [f"{self.max_bytes}B"]
+        return ",".join(parts) or "off"
+
+
+NEVER: Final = Rotation()
+
+
+def parse_rotation(spec: str) -> Rotation:
+    """The rotation of a --log-rotate SPEC (``ROTATE_HELP``): "1h", "30min", "600s", "256MB",
+    "1GiB", both as "1h,1GiB", "0" or "off" for never; BusLogError saying what is wrong."""
+    text = spec.strip()
+    if text.lower() in ("0", "off", "never", "no", "none"):
+        return NEVER
+    every_s: float | None = None
+    max_bytes: int | None = None
+    for item in text.split(","):
+        m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([A-Za-z]*)\s*", item)
+        unit = m.group(2).lower() if m else ""
+        why = None
+        if m is None:
+            why = f"{item.strip()!r} is not a number with a unit"
+        elif not unit:
+            why = f"{item.strip()!r} has no unit"
+        elif unit not in _TIME_UNITS and unit not in _SIZE_UNITS:
+            why = f"{item.strip()!r} has an unknown unit {m.group(2)!r}"
+        elif float(m.group(1)) <= 0:
+            why = f"{item.strip()!r} is not > 0 (0 or off alone: never)"
+        elif unit in _TIME_UNITS and every_s is not None:
+            why = "two spans of time"
+        elif unit in _SIZE_UNITS and max_bytes is not None:
+            why = "two sizes"
+        if why is not None:
+            raise BusLogError(
+                f"log rotation {spec!r}: {why}; give a span of bus time (600s, 30min, 1h, 1d), "
+                "a size on disk (256MB, 1GiB), both (1h,1GiB), or off"
+            )
+        assert m is not None
+        if unit in _TIME_UNITS:
+            every_s = float(m.group(1)) * _TIME_UNITS[unit]
+        else:
+            max_bytes = max(1, round(float(m.group(1)) * _SIZE_UNITS[unit]))
+    return Rotation(max_bytes, every_s)
+
+
+def segment_path(path: Path, number: int) -> Path:
+    """Segment ``number`` of the rotated log ``path``: bus.log.gz, 3 -> bus-0003.log.gz."""
+    kind = log_format(path)
+    name = path.name
+    stem, suffix = name[: len(name) - len(kind)], name[len(name) - len(kind) :]
+    return path.with_name(f"{stem}-{number:04d}{suffix}")
+
+
+def _segments_of(path: Path) -> list[Path]:
+    """The segments of the rotated log ``path`` that are there, in their order."""
+    kind = log_format(path)
+    name = path.name
+    stem, suffix = name[: len(name) - len(kind)], name[len(name) - len(kind) :]
+    pattern = re.compile(re.escape(stem) + r"-([0-9]{4,})" + re.escape(suffix))
+    try:
+        found = [(m, p) for p in path.parent.iterdir() if (m := pattern.fullmatch(p.name))]
+    except FileNotFoundError:
+        return []
+    return [p for m, p in sorted(found, key=lambda mp: int(mp[0].group(1)))]
 
 
 def log_format(path: Path | str) -> str:
@@ -220,8 +346,9 @@ class _PendingBytes:
 
 class BusLog(can.Listener):
     """A log of every frame given to ``on_message_received`` in the format of ``path``'s
-    suffix (see the module docstring). ``who`` prefixes the one message printed when logging
-    stops. ``BusLogError`` for a name whose format cannot be written."""
+    suffix, one file or, with ``rotate``, segments of it (see the module docstring). ``who``
+    prefixes the one message printed when logging stops. ``BusLogError`` for a name whose
+    format cannot be written."""
 
     def __init__(
         self,
@@ -230,6 +357,7 @@ class BusLog(can.Listener):
         who: str = "canflock",
         flush_s: float = 0.2,
         clock: Callable[[], float] = time.monotonic,
+        rotate: Rotation = NEVER,
     ) -> None:
         self.path = path
         self.kind = log_format(path)
@@ -237,42 +365,52 @@ class BusLog(can.Listener):
         self.who = who
         self.flush_s = flush_s
         self.clock = clock
-        self._zip: Any = None
+        self.rotate = rotate
+        #: the segments started after the first (python-can's rotating loggers' name)
+        self.rollover_count = 0
+        self.segment_path = segment_path(path, 0) if rotate.on else path
+        self._compress = self.kind.endswith(".gz")
         self._pending: _Pending | _PendingBytes | None = None
         self._fd = -1
-        self._writer: can.io.generic.MessageWriter | None = self._open()
-        self._good = 0  # bytes known to be on disk (a record boundary)
-        self._good_frames = 0  # the frames in them
-        self._next_flush = clock() + flush_s
+        self._finished: list[dict[str, Any]] = []  # the segments before this one
+        self._first = 0  # the frames logged before this segment
+        self._t0 = 0.0  # the bus time of its first frame
+        self._good = 0  # bytes of this segment known to be on disk (a record boundary)
+        self._good_frames = 0  # the frames in them and in the segments before
         self.logged = 0
         self.not_logged = 0
         self.error: str | None = None
+        _remove_earlier(path, rotate.on)
+        self._writer: can.io.generic.MessageWriter | None = self._open()
+        self._next_flush = clock() + flush_s
         self.flush()  # a header, if the format has one
 
     def _open(self) -> can.io.generic.MessageWriter:
+        path = self.segment_path
         if self.kind == ".mf4":  # asammdf keeps the frames in a file of its own until the end
-            return can.io.logger.MESSAGE_WRITERS[".mf4"](self.path)
+            return can.io.logger.MESSAGE_WRITERS[".mf4"](path)
         base = self.kind.removesuffix(".gz")
-        if self.kind.endswith(".gz"):
-            self._zip = zlib.compressobj(6, zlib.DEFLATED, 31)  # wbits 31: a gzip stream
-        self._pending = (
-            _PendingBytes(str(self.path)) if base == ".blf" else _Pending(str(self.path))
-        )
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        self._pending = _PendingBytes(str(path)) if base == ".blf" else _Pending(str(path))
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         cls = TRCWriter if base == ".trc" else can.io.logger.MESSAGE_WRITERS[base]
         extra = {"channel": self.channel} if base == ".log" else {}
         try:
             return cls(self._pending, **extra)  # type: ignore[arg-type]
         except BaseException:
             os.close(self._fd)
+            self._fd = -1
             raise
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self._writer is not None and self.should_rollover(msg):
+            self.do_rollover()
         if self._writer is None:
             self.not_logged += 1
             return
         frame_channel = msg.channel
         try:
+            if self.logged == self._first:
+                self._t0 = msg.timestamp
             msg.channel = self.channel
             self._writer.on_message_received(msg)
             self.logged += 1
@@ -286,42 +424,110 @@ class BusLog(can.Listener):
         finally:
             msg.channel = frame_channel
 
+    def should_rollover(self, msg: can.Message) -> bool:
+        """Whether ``msg`` starts the next segment: this one has a frame, and ``msg`` is
+        ``every_s`` of bus time after its first or ``max_bytes`` of it are on the disk."""
+        r = self.rotate
+        if not r.on or self.logged == self._first:
+            return False
+        if r.every_s is not None and msg.timestamp - self._t0 >= r.every_s:
+            return True
+        return r.max_bytes is not None and self._size() >= r.max_bytes
+
+    def do_rollover(self) -> None:
+        """End this segment (the format's end, closed) and open the next; a failing write
+        stops logging as in ``on_message_received``."""
+        self.flush()
+        if self._writer is None:
+            return
+        try:
+            self._finish()
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self._finished.append(self._segment())
+        self.rollover_count += 1
+        self.segment_path = segment_path(self.path, self.rollover_count)
+        self._first, self._good, self._writer = self.logged, 0, None
+        try:
+            self._writer = self._open()
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self.flush()  # its header
+
     def flush(self) -> None:
         """Write what is pending now (OSError: logging stops, see the module docstring)."""
         if self._writer is None:
             return
         try:
             if self._pending is not None:
-                self._write(self._pending.take(), zlib.Z_SYNC_FLUSH)
+                self._write(self._pending.take())
             self._good_frames = self.logged
         except OSError as exc:
             self._fail(exc)
         self._next_flush = self.clock() + self.flush_s
 
-    def _write(self, data: bytes, mode: int) -> None:
-        """``data`` (compressed, for a .gz) to the file, whole or OSError."""
-        if self._zip is not None:
-            data = self._zip.compress(data) + self._zip.flush(mode)
+    def _write(self, data: bytes) -> None:
+        """``data`` to the file in one write (a .gz: as one gzip member), whole or OSError."""
+        if not data:
+            return
+        if self._compress:
+            gz = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, 31)  # wbits 31: gzip
+            data = gz.compress(data) + gz.flush()
         _write_all(self._fd, data)
         self._good += len(data)
+
+    def _size(self) -> int:
+        """The segment's bytes on the disk (an .mf4's, in asammdf's file)."""
+        if self._pending is None and self._writer is not None:
+            with contextlib.suppress(Exception):
+                return int(self._writer.file_size())  # type: ignore[attr-defined]
+        return self._good
+
+    def _finish(self) -> None:
+        """The format's end of this segment (for .blf its last container and header, for .mf4
+        the whole file), written after ``flush()``, and the segment closed; OSError."""
+        writer = self._writer
+        assert writer is not None
+        if isinstance(self._pending, _PendingBytes):
+            self._pending.direct(self._fd)
+        writer.stop()
+        if self._pending is None:  # mf4: its writer wrote the file
+            self._good = self.segment_path.stat().st_size
+        else:
+            self._write(self._pending.take())
+            self._good = os.fstat(self._fd).st_size  # .blf: the end went straight to it
+            fd, self._fd = self._fd, -1
+            os.close(fd)
+        self._good_frames = self.logged
+
+    def _segment(self) -> dict[str, Any]:
+        return {
+            "name": self.segment_path.name,
+            "frames": self.logged - self._first,
+            "bytes": self._good,
+        }
 
     def _fail(self, exc: OSError) -> None:
         self.error = f"{exc.strerror or exc}"
         self.not_logged += self.logged - self._good_frames
         self.logged = self._good_frames
         writer, self._writer = self._writer, None
-        if self._pending is None and writer is not None:  # mf4: its writer's own file
-            with contextlib.suppress(Exception):
-                writer.file.close()  # type: ignore[attr-defined]
+        if self._pending is None:  # mf4: its writer's own file
+            if writer is not None:
+                with contextlib.suppress(Exception):
+                    writer.file.close()  # type: ignore[attr-defined]
             with contextlib.suppress(OSError):
-                os.truncate(self.path, 0)
-        else:
+                os.truncate(self.segment_path, 0)
+        elif self._fd >= 0:
             with contextlib.suppress(OSError):
                 os.ftruncate(self._fd, self._good)  # back to the last complete write
             with contextlib.suppress(OSError):
                 os.close(self._fd)
+            self._fd = -1
         runfolder.say(
-            f"{self.who}: bus log {self.path} stopped after {self.logged} frames: "
+            f"{self.who}: bus log {self.segment_path} stopped after {self.logged} frames: "
             f"{self.error}; the bus runs on, frames from here are counted, not logged"
         )
 
@@ -329,22 +535,32 @@ class BusLog(can.Listener):
         """The format's end (for .blf its last container and header, for .mf4 the whole
         file) and close; a failing write is counted as in ``on_message_received``."""
         self.flush()
-        writer = self._writer
-        if writer is None:
+        if self._writer is None:
             return
         try:
-            if isinstance(self._pending, _PendingBytes):
-                self._pending.direct(self._fd)
-            writer.stop()
-            if self._pending is not None:
-                self._write(self._pending.take(), zlib.Z_FINISH)
-                os.close(self._fd)
+            self._finish()
             self._writer = None
         except OSError as exc:
             self._fail(exc)
 
     def stats(self) -> dict[str, Any]:
-        return {"frames": self.logged, "not_logged": self.not_logged, "error": self.error}
+        """Frames logged and not, the error that stopped logging, and every segment (one
+        without rotation): its file name, its frames and its bytes on the disk."""
+        here = [self._segment()] if self._fd >= 0 or self.segment_path.exists() else []
+        return {
+            "frames": self.logged,
+            "not_logged": self.not_logged,
+            "error": self.error,
+            "segments": self._finished + here,
+        }
+
+
+def _remove_earlier(path: Path, rotated: bool) -> None:
+    """Remove what an earlier log of this name left that this one does not overwrite: its
+    segments, and rotating, its one file (so that ``bus_log_files`` finds this log only)."""
+    for p in _segments_of(path) + ([path] if rotated else []):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -353,24 +569,99 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def read_frames(path: Path) -> Iterator[can.Message]:
-    """The frames of a bus log of any readable format (``can.LogReader`` by suffix); a log cut
-    by a kill -9 (a compressed stream without its end, a last BLF container not whole) gives
-    the frames before the cut. ``BusLogError`` for a .txt (python-can cannot read it)."""
-    if log_format(path) not in READABLE:
-        raise BusLogError(f"python-can cannot read the printout {str(path)!r} back: log to .log")
-    if path.stat().st_size == 0:  # an .mf4 killed before its end, or nothing logged yet
+def read_frames(source: Path | Sequence[Path], stem: str = "bus") -> Iterator[can.Message]:
+    """The frames of a bus log of any readable format (``can.LogReader`` by suffix): of one
+    file, of a run folder (its log ``<stem>``, every segment in order: ``bus_log_files``) or
+    of a list of files, one after another. A file cut by a kill -9 (a text format's last line
+    not whole, a gzip member without its end, a last BLF container not whole) gives the
+    frames before the cut. ``BusLogError`` for a .txt (python-can cannot read it)."""
+    if isinstance(source, str | os.PathLike):
+        path = Path(source)
+        files = bus_log_files(path, stem) if path.is_dir() else [path]
+    else:
+        files = [Path(p) for p in source]
+    for path in files:
+        if log_format(path) not in READABLE:
+            raise BusLogError(
+                f"python-can cannot read the printout {str(path)!r} back: log to .log"
+            )
+    for path in files:
+        yield from _read_file(path)
+
+
+def _read_file(path: Path) -> Iterator[can.Message]:
+    size = path.stat().st_size
+    if size == 0:  # an .mf4 killed before its end, or nothing logged yet
         return
+    kind = log_format(path)
+    reader: can.io.generic.MessageReader
+    end = _last_line_end(path, size) if kind in TEXT_FORMATS else size
+    if end < size:  # a text format's last line cut (a kill -9 in a write): the lines before
+        raw = _Head(path.open("rb"), end)
+        text = io.TextIOWrapper(io.BufferedReader(raw), encoding="utf-8", errors="replace")
+        reader = can.io.player.MESSAGE_READERS[kind](text)  # type: ignore[arg-type]
+    else:
+        reader = can.LogReader(path)
     try:
-        yield from can.LogReader(path)
+        yield from reader
     except (EOFError, zlib.error):
         return
+    finally:
+        reader.stop()
+
+
+def _last_line_end(path: Path, size: int) -> int:
+    """The offset after the last line end of the text file ``path`` (its size: it ends with
+    one)."""
+    with path.open("rb") as f:
+        pos = size
+        while pos > 0:
+            start = max(0, pos - 65536)
+            f.seek(start)
+            at = f.read(pos - start).rfind(b"\n")
+            if at >= 0:
+                return start + at + 1
+            pos = start
+    return 0
+
+
+class _Head(io.RawIOBase):
+    """The first ``end`` bytes of the file ``f``."""
+
+    def __init__(self, f: io.BufferedReader, end: int) -> None:
+        self.f, self.left = f, end
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buf: Any) -> int:
+        view = memoryview(buf)[: self.left]
+        n = self.f.readinto(view)
+        self.left -= n
+        return n
+
+    def close(self) -> None:
+        self.f.close()
+        super().close()
+
+
+def bus_log_files(folder: Path, stem: str = "bus") -> list[Path]:
+    """The files of the bus log ``<stem>`` in a run folder, whatever its format: its
+    segments ``<stem>-NNNN.<suffix>`` in order when it was rotated, else its one file
+    ``<stem>.<suffix>``; none when there is no log."""
+    for kind in FORMATS:
+        one = folder / f"{stem}{kind}"
+        if kind == ".mf4" and importlib.util.find_spec("asammdf") is None:
+            continue
+        if segments := _segments_of(one):
+            return segments
+        if one.exists():
+            return [one]
+    return []
 
 
 def find_bus_log(folder: Path, stem: str = "bus") -> Path:
     """The bus log ``<stem>.<suffix>`` in a run folder, whatever its format (``<stem>.log``
-    when there is none)."""
-    for kind in FORMATS:
-        if (folder / f"{stem}{kind}").exists():
-            return folder / f"{stem}{kind}"
-    return folder / f"{stem}.log"
+    when there is none); of a rotated log its first segment (``bus_log_files``: all)."""
+    files = bus_log_files(folder, stem)
+    return files[0] if files else folder / f"{stem}.log"

@@ -46,7 +46,13 @@ def write(path: Path, frames: list[can.Message], channel: str = "rig1") -> BusLo
 @pytest.mark.parametrize("kind", [k for k in KINDS if k in READABLE])
 def test_every_format_reads_back_with_can_log_reader(tmp_path: Path, kind: str) -> None:
     path = tmp_path / f"bus{kind}"
-    assert write(path, FRAMES).stats() == {"frames": 4, "not_logged": 0, "error": None}
+    st = write(path, FRAMES).stats()
+    assert st == {
+        "frames": 4,
+        "not_logged": 0,
+        "error": None,
+        "segments": [{"name": path.name, "frames": 4, "bytes": path.stat().st_size}],
+    }
     got = list(can.LogReader(path))
     base = kind.removesuffix(".gz")
     if base == ".trc":  # python-can's TRC reader skips error (ER) records: the line is there
@@ -155,6 +161,8 @@ def test_a_full_disk_in_a_text_format_keeps_whole_records(
     log.stop()
     monkeypatch.undo()
     st = log.stats()
+    assert st["segments"] == [{"name": path.name, "frames": 10, "bytes": path.stat().st_size}]
+    del st["segments"]
     assert st == {"frames": 10, "not_logged": 20, "error": "No space left on device"}
     assert len(list(read_frames(path))) == 10  # truncated back to the last whole write
     err = capsys.readouterr().err

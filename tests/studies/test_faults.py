@@ -44,7 +44,13 @@ def test_bus_log_flushes_whole_lines_on_its_clock(tmp_path: Path) -> None:
     assert 0 < (tmp_path / "bus.log").read_bytes().count(b"\n") < 100
     log.stop()
     assert read_bus_log(tmp_path / "bus.log") == (100, None)
-    assert log.stats() == {"frames": 100, "not_logged": 0, "error": None}
+    size = (tmp_path / "bus.log").stat().st_size
+    assert log.stats() == {
+        "frames": 100,
+        "not_logged": 0,
+        "error": None,
+        "segments": [{"name": "bus.log", "frames": 100, "bytes": size}],
+    }
 
 
 def test_bus_log_on_a_full_disk_keeps_whole_lines_and_counts_the_rest(
