@@ -43,9 +43,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument("--error-rate", type=float, help="probability of an error frame per attempt")
     serve.add_argument("--delay-us", type=float, help="fixed added delivery delay in microseconds")
     serve.add_argument("--seed", type=int, help="seed of the fault model")
-    from canflock.nodes.buslog import SUFFIX_HELP
+    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
 
     serve.add_argument("--log", type=Path, help=f"write every frame to this bus log; {SUFFIX_HELP}")
+    serve.add_argument("--log-rotate", default="off", metavar="SPEC", help=f"--log: {ROTATE_HELP}")
     serve.add_argument("--stats-out", type=Path, help="write the final statistics (JSON) here")
     serve.add_argument("--duration", type=float, help="stop after this many seconds")
     serve.set_defaults(func=_serve)
@@ -111,7 +112,13 @@ def _apply_options(args: argparse.Namespace) -> Any:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from canflock.cli.common import UsageError, check_bus_log, check_output_file, fail_usage
+    from canflock.cli.common import (
+        UsageError,
+        bus_log_rotation,
+        check_bus_log,
+        check_output_file,
+        fail_usage,
+    )
     from canflock.nodes.broker import BrokerConfig, serve
     from canflock.sim_bus.url import BusUrlError, simbus_socket_path
 
@@ -122,11 +129,12 @@ def _serve(args: argparse.Namespace) -> int:
             raise UsageError(f"--delay-us: must be >= 0 (got {args.delay_us})")
         if args.log is not None:
             check_bus_log(args.log)
+        rotate = bus_log_rotation(args.log_rotate)
         if args.stats_out is not None:
             check_output_file(args.stats_out, "--stats-out")
         cfg = BrokerConfig(
             args.name, simbus_socket_path(args.name), _bus_config(args), args.log,
-            args.stats_out, args.duration,
+            args.stats_out, args.duration, rotate,
         )  # fmt: skip
         return serve(cfg)
     except (UsageError, BusUrlError) as exc:

@@ -12,6 +12,7 @@ from canflock.nodes.errors import SetupError, fail
 
 if TYPE_CHECKING:
     from canflock.control.scenario import Scenario
+    from canflock.nodes.buslog import Rotation
     from canflock.rig.rig import Rig
 
 
@@ -156,6 +157,16 @@ def check_bus_log(path: Path, option: str = "--log") -> None:
     check_output_file(path, option)
     try:
         log_format(path)
+    except BusLogError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def bus_log_rotation(spec: str, option: str = "--log-rotate") -> Rotation:
+    """The ``canflock.nodes.buslog.Rotation`` of a --log-rotate SPEC, or UsageError."""
+    from canflock.nodes.buslog import BusLogError, parse_rotation
+
+    try:
+        return parse_rotation(spec)
     except BusLogError as exc:
         raise UsageError(f"{option}: {exc}") from None
 

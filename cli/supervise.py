@@ -55,11 +55,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="S",
         help="print a status line every S seconds (default 2)",
     )
-    from canflock.nodes.buslog import SUFFIX_HELP
+    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
 
     p.add_argument(
         "--log", type=Path, help=f"write every frame of the bus to this bus log; {SUFFIX_HELP}"
     )
+    p.add_argument("--log-rotate", default="off", metavar="SPEC", help=f"--log: {ROTATE_HELP}")
     add_presence_args(p)
     p.add_argument(
         "--wait-for",
@@ -76,6 +77,7 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     """The rig, the loop's configuration and the process's bus and zenoh, or UsageError."""
     from canflock.cli.common import (
         UsageError,
+        bus_log_rotation,
         check_bus_log,
         check_bus_url,
         load_rig,
@@ -88,6 +90,7 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
     check_bus_url(url)
     if args.log is not None:
         check_bus_log(args.log)
+    rotate = bus_log_rotation(args.log_rotate)
     for key in ("duration", "start_timeout", "silent_after", "status_every"):
         value = getattr(args, key)
         if value is not None and not (value >= 0 if key == "duration" else value > 0):
@@ -105,8 +108,9 @@ def _options(args: argparse.Namespace) -> tuple[Rig, SuperviseConfig, SuperviseP
         status_every_s=args.status_every,
     )
     where = SuperviseProcess(
-        url, args.log, args.rig, tuple(args.connect), args.zenoh_config, tuple(args.wait_for)
-    )
+        url, args.log, args.rig, tuple(args.connect), args.zenoh_config, tuple(args.wait_for),
+        rotate,
+    )  # fmt: skip
     return rig, config, where
 
 

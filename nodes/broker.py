@@ -3,7 +3,8 @@
 It serves ``canflock.sim_bus.broker.Broker`` on the segment's Unix socket (nodes join it as
 ``simbus:<name>``), writes every frame to the bus log (``canflock.nodes.buslog``: the format of
 its suffix, .log candump by default, whole records even on a full disk or a kill -9; the
-channel column the segment's name) and, when it stops (SIGINT, SIGTERM or
+channel column the segment's name; rotated into segments by bus time or size with
+``log_rotate``) and, when it stops (SIGINT, SIGTERM or
 its duration), its statistics (JSON, written whole or not at all).
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog, BusLogError
+from canflock.nodes.buslog import NEVER, BusLog, BusLogError, Rotation
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.errors import SetupError
 from canflock.nodes.stop import Stop
@@ -30,8 +31,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class BrokerConfig:
-    """What ``serve`` runs: the segment (name and socket), its bus, the files it writes and how
-    long it runs (None: until stopped)."""
+    """What ``serve`` runs: the segment (name and socket), its bus, the files it writes (the
+    log's rotation ``log_rotate``) and how long it runs (None: until stopped)."""
 
     name: str
     path: Path
@@ -39,13 +40,14 @@ class BrokerConfig:
     log: Path | None = None
     stats_out: Path | None = None
     duration_s: float | None = None
+    log_rotate: Rotation = NEVER
 
 
 def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
     """Run the segment until SIGINT, SIGTERM or the duration; its exit code (SetupError when
     the log cannot be written)."""
     clock = clock or WallClock(spin_s=0.0)
-    writer = _open_log(cfg.log, parse_url(f"simbus:{cfg.name}").segment)
+    writer = _open_log(cfg.log, parse_url(f"simbus:{cfg.name}").segment, cfg.log_rotate)
     try:
         broker = Broker(cfg.path, cfg.bus, on_frame=writer.on_message_received if writer else None)
     except OSError as exc:
@@ -67,12 +69,12 @@ def serve(cfg: BrokerConfig, clock: Clock | None = None) -> int:
     return 0
 
 
-def _open_log(path: Path | None, segment: str) -> BusLog | None:
+def _open_log(path: Path | None, segment: str, rotate: Rotation) -> BusLog | None:
     if path is None:
         return None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return BusLog(path, channel=segment, who=WHO)
+        return BusLog(path, channel=segment, who=WHO, rotate=rotate)
     except (OSError, BusLogError) as exc:
         raise SetupError(f"cannot write the log {path}: {exc}") from None
 

@@ -31,7 +31,7 @@ from canflock.sim_bus.capabilities import bus_time
 if TYPE_CHECKING:
     import can
 
-    from canflock.nodes.buslog import BusLog
+    from canflock.nodes.buslog import BusLog, Rotation
     from canflock.nodes.supervisor import Supervisor
     from canflock.rig.rig import Rig
 
@@ -225,7 +225,8 @@ def _stop(watch: _Watch, out: Outcome) -> None:
 
 @dataclass(frozen=True)
 class SuperviseProcess:
-    """Where ``canflock supervise`` runs: its bus, its log, its zenoh presence."""
+    """Where ``canflock supervise`` runs: its bus, its log (rotated by ``log_rotate``, None:
+    never), its zenoh presence."""
 
     url: str
     log: Path | None = None
@@ -233,6 +234,7 @@ class SuperviseProcess:
     zenoh: Sequence[str] = ()
     zenoh_config: str | None = None
     wait_for: Sequence[str] = ()
+    log_rotate: Rotation | None = None
 
 
 def run_supervise(
@@ -309,13 +311,16 @@ def _join(
 def _writer(where: SuperviseProcess) -> BusLog | None:
     """The bus log (any format by its suffix, ``canflock.nodes.buslog``) with the bus's name
     in its channel column."""
-    from canflock.nodes.buslog import BusLog, BusLogError
+    from canflock.nodes.buslog import NEVER, BusLog, BusLogError
     from canflock.sim_bus.url import parse_url
 
     if where.log is None:
         return None
     where.log.parent.mkdir(parents=True, exist_ok=True)
     try:
-        return BusLog(where.log, parse_url(where.url).segment, who="canflock supervise")
+        return BusLog(
+            where.log, parse_url(where.url).segment, who="canflock supervise",
+            rotate=where.log_rotate or NEVER,
+        )  # fmt: skip
     except BusLogError as exc:
         raise SetupError(f"--log: {exc}") from None
