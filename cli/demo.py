@@ -12,7 +12,7 @@ from typing import Any
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from canflock.cli.common import BUS_HELP
     from canflock.cli.options import deprecated_alias
-    from canflock.nodes.buslog import SUFFIX_HELP
+    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
 
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
@@ -49,6 +49,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default="log",
         metavar="SUFFIX",
         help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
+    )
+    p.add_argument(
+        "--bus-log-rotate",
+        default="off",
+        metavar="SPEC",
+        help=f"the bus log in segments: {ROTATE_HELP}",
     )
     p.add_argument("--duration", type=float, help="run this many seconds (default: scenario)")
     p.add_argument("--followers", type=int, metavar="N", help="scale the rig to N followers")
@@ -102,6 +108,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from canflock.cli.common import (
         UsageError,
+        bus_log_rotation,
         check_bus_url,
         check_output_dir,
         check_plugins,
@@ -140,6 +147,7 @@ def _run(args: argparse.Namespace) -> int:
             log_format(f"bus{bus_log}")
         except BusLogError as exc:
             raise UsageError(f"--bus-log-format: {exc}") from None
+        bus_log_rotate = bus_log_rotation(args.bus_log_rotate, "--bus-log-rotate")
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run = args.out or Path("runs") / f"demo-{stamp}"
         check_output_dir(run, "--out")
@@ -165,6 +173,7 @@ def _run(args: argparse.Namespace) -> int:
             rig, data, run, args.bus, None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
             screenshot=not args.no_screenshot, launch=args.launch, bus_log=bus_log,
+            bus_log_rotate=bus_log_rotate,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code
@@ -261,9 +270,10 @@ def _print_summary(console: object, result: object) -> None:
     if result.picture and "matplotlib" in result.picture:  # said where no viewer could render
         shown["demo.png"] = f"demo.png {result.picture}"
     extra = "".join(f", {shown[f]}" for f in shown if (result.run / f).exists())
-    from canflock.nodes.buslog import find_bus_log
+    from canflock.nodes.buslog import bus_log_files
 
-    log = find_bus_log(result.run).name
+    files = bus_log_files(result.run) or [result.run / "bus.log"]
+    log = files[0].name if len(files) == 1 else f"{files[0].name} .. {files[-1].name}"
     console.print(f"run folder: {result.run} ({log}, nodes/, summary.json{extra})")
     print("", file=sys.stderr)
 

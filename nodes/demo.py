@@ -35,7 +35,7 @@ import can
 import tomli_w
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog, log_format
+from canflock.nodes.buslog import NEVER, BusLog, Rotation, log_format
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
@@ -204,6 +204,7 @@ class DemoPlan:
     tag: str  # the rig's name on zenoh and the segment's name
     duration_s: float
     bus_log: str = ".log"  # the bus log's format: bus<bus_log> (canflock.nodes.buslog)
+    bus_log_rotate: Rotation = NEVER  # its segments bus-NNNN<bus_log>, when on
 
     @property
     def hop(self) -> bool:
@@ -225,6 +226,7 @@ def plan_demo(
     zenoh: bool,
     view: str | None,
     bus_log: str = ".log",
+    bus_log_rotate: Rotation = NEVER,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
     a bus log format that cannot be written)."""
@@ -239,7 +241,7 @@ def plan_demo(
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration, bus_log,
+        duration, bus_log, bus_log_rotate,
     )  # fmt: skip
 
 
@@ -258,6 +260,7 @@ def run_demo(
     clock: Clock | None = None,
     launch: Mode = "fork",
     bus_log: str = ".log",
+    bus_log_rotate: Rotation = NEVER,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -265,8 +268,11 @@ def run_demo(
     viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
     wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
-    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default)."""
-    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view, bus_log)  # before anything
+    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default);
+    ``bus_log_rotate``: its rotation into segments (never by default)."""
+    plan = plan_demo(  # before anything
+        rig, run, bus_url, duration_s, zenoh, view, bus_log, bus_log_rotate
+    )
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
@@ -339,12 +345,14 @@ class Demo:
             self.services.token = self.services.zenoh.liveliness().declare_token(
                 rig_key(p.tag, "nodes", "supervisor")
             )
+        rotate = ["--log-rotate", p.bus_log_rotate.spec()] if p.bus_log_rotate.on else []
         segments = [("broker", p.url, "bus")] if p.own_broker else []
         segments += [("broker-b", p.follower_url, "bus-b")] if p.hop else []
         for name, url, stem in segments:
             start(name, [
                 "bus", "serve", url.split(":", 1)[1], self.scenario,
-                "--log", str(run / f"{stem}{p.bus_log}"), "--stats-out", str(run / f"{stem}.json"),
+                "--log", str(run / f"{stem}{p.bus_log}"), *rotate,
+                "--stats-out", str(run / f"{stem}.json"),
             ], self.logs)  # fmt: skip
         if p.hop:  # the followers' segment, joined to the leader's by two gateways
             for name, seg_url in (("gateway-a", p.url), ("gateway-b", p.follower_url)):
@@ -362,8 +370,9 @@ class Demo:
         self._sup = Supervisor(bus, p.rig)
         if not p.own_broker:  # no broker to log the bus: the supervisor logs every frame
             self.writer = BusLog(
-                p.run / f"bus{p.bus_log}", parse_url(p.url).segment, who="canflock demo"
-            )
+                p.run / f"bus{p.bus_log}", parse_url(p.url).segment, who="canflock demo",
+                rotate=p.bus_log_rotate,
+            )  # fmt: skip
             self.sup.writer = self.writer
         if p.zenoh:
             zargs = ["--rig", p.tag, "--connect", self.endpoint]
