@@ -52,7 +52,7 @@ def rss_mb(pid: int) -> float | None:
 
 def kind_of(path: Path, run: Path) -> str:
     rel = path.relative_to(run)
-    if rel.name.startswith("bus.") and rel.suffix not in (".json",):
+    if rel.name.startswith(("bus.", "bus-")) and rel.suffix not in (".json",):  # or a segment
         return "bus log"
     if rel.parts[0] == "nodes":
         return "node samples"

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import can
 import numpy as np
 
-from canflock.nodes.buslog import find_bus_log, log_format, read_frames
+from canflock.nodes.buslog import bus_log_files, log_format, read_frames
 from canflock.protocol.codec import codec
 from canflock.protocol.ids import REFERENCE_ID, MotorStatus
 from canflock.rig.rig import Rig
@@ -128,9 +129,23 @@ def recorder_stats(run: Path) -> dict[str, Any] | None:
     return None
 
 
-def read_bus_log(path: Path) -> tuple[int, str | None]:
-    """Frames in a bus log and the first problem (None: every line of a candump log is a
-    frame; any other format: it reads to its end)."""
+def read_bus_log(log: Path | Sequence[Path]) -> tuple[int, str | None]:
+    """Frames in a bus log, one file or its segments in order (``bus_log_files``), and the
+    first problem (None: every line of a candump log is a frame; any other format: it reads
+    to its end), naming the segment."""
+    files = [log] if isinstance(log, Path) else list(log)
+    if not files:
+        return 0, "no bus log"
+    total, first = 0, None
+    for path in files:
+        n, problem = _read_bus_log_file(path)
+        total += n
+        if problem is not None and first is None:
+            first = problem if len(files) == 1 else f"{path.name}: {problem}"
+    return total, first
+
+
+def _read_bus_log_file(path: Path) -> tuple[int, str | None]:
     if not path.exists():
         return 0, f"no {path.name}"
     if log_format(path) != ".log":
@@ -246,15 +261,16 @@ def counter_gaps(counters: Any, ts: Any, window: tuple[float, float]) -> tuple[i
     return int(missed[inside].sum()), int(missed[~inside].sum())
 
 
-def wire_reference_gaps(path: Path, window: tuple[float, float]) -> tuple[int, int]:
-    """Reference frames missing from the bus log (E2E counter gaps): the bus lost them for
-    every receiver, or never carried them. Inside the fault's window and outside it."""
-    if not path.exists():
+def wire_reference_gaps(log: Path | Sequence[Path], window: tuple[float, float]) -> tuple[int, int]:
+    """Reference frames missing from the bus log (one file or its segments in order; E2E
+    counter gaps): the bus lost them for every receiver, or never carried them. Inside the
+    fault's window and outside it."""
+    if isinstance(log, Path) and not log.exists():
         return 0, 0
     msg = codec().by_id(REFERENCE_ID)
     counters, ts = [], []
     try:
-        for m in read_frames(path):
+        for m in read_frames(log):
             if m.arbitration_id == REFERENCE_ID and len(m.data) == msg.length:
                 counters.append(msg.decode(bytes(m.data)).counter)
                 ts.append(m.timestamp)
@@ -391,7 +407,7 @@ def data_lost(
         window = (fault[0], math.inf)  # nothing comes back: everything after is the fault's
     inside, outside, refused = _references_missed([m for m in motors if m.name != f.target], window)
     bus = load_json(run / "bus.json")
-    log = find_bus_log(run)
+    log = bus_log_files(run)
     logged, log_problem = read_bus_log(log)
     bus_frames = bus["bus"]["frames"] if bus else None
     wire_in, wire_out = wire_reference_gaps(log, window)
@@ -481,10 +497,10 @@ def disk_full_checks(run: Path, warnings: list[str]) -> list[str]:
                 [z[k] for k in z.files]
         except Exception:
             out.append(f"{p.relative_to(run)} does not read back")
-    if (log := find_bus_log(run)).exists():
+    if log := bus_log_files(run):
         _, problem = read_bus_log(log)
         if problem:
-            out.append(f"{log.name}: {problem}")
+            out.append(f"{log[0].name if len(log) == 1 else 'the bus log'}: {problem}")
     if (run / "demo.rrd").exists():
         bad = check_rrd(run / "demo.rrd", complete=False)
         if bad:
