@@ -1,13 +1,15 @@
 """The rotating bus log: segments by bus time and by size in every format (names, every frame
 exactly once and in order across them, each segment a whole file can.LogReader reads alone),
 the spec of --log-rotate, the readers that read a rotated log as one, a full disk at a
-rollover, and a real process killed with SIGKILL while it writes a rotating .log.gz."""
+rollover, a real process killed with SIGKILL while it writes a rotating .log.gz, and the
+option of ``bus serve``, ``supervise`` and ``demo`` reaching the log."""
 
 from __future__ import annotations
 
 import errno
 import gzip
 import importlib.util
+import json
 import os
 import signal
 import subprocess
@@ -351,6 +353,82 @@ def test_a_rotating_log_gz_killed_with_sigkill_reads_back_whole(tmp_path: Path) 
         seen += numbers(frames)
     assert seen == list(range(len(seen))) and len(seen) > 0  # every frame once, in order
     assert numbers(list(read_frames(tmp_path))) == seen
+
+
+# -- the commands -----------------------------------------------------------------------------
+
+CLI = [sys.executable, "-m", "canflock.cli"]
+
+
+def test_bus_serve_log_rotate_writes_segments(tmp_path: Path) -> None:
+    from canflock.sim_bus.url import open_bus
+
+    env = {**os.environ, "CANFLOCK_RUN_DIR": str(tmp_path)}
+    broker = subprocess.Popen(
+        [*CLI, "bus", "serve", "seg5", "--log", str(tmp_path / "bus.log.gz"),
+         "--log-rotate", "0.00001s", "--stats-out", str(tmp_path / "bus.json"), "--quiet"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        with (
+            open_bus(f"simbus:{tmp_path / 'seg5.sock'}?connect_timeout=60&name=a") as a,
+            open_bus(f"simbus:{tmp_path / 'seg5.sock'}?connect_timeout=60&name=b") as b,
+        ):
+            for i in range(3):  # one after the other: 10 us of bus time apart at least
+                a.send(can.Message(arbitration_id=0x300 + i, data=bytes([i]), is_extended_id=False))
+                assert b.recv(timeout=30) is not None
+    finally:
+        broker.send_signal(signal.SIGINT)
+        _, err = broker.communicate(timeout=60)
+    assert broker.returncode == 0, err
+    files = bus_log_files(tmp_path)
+    assert [f.name for f in files] == [f"bus-{n:04d}.log.gz" for n in range(3)]
+    assert [m.arbitration_id for m in read_frames(tmp_path)] == [0x300, 0x301, 0x302]
+    segments = json.loads((tmp_path / "bus.json").read_text())["log"]["segments"]
+    assert [(s["name"], s["frames"]) for s in segments] == [(f.name, 1) for f in files]
+
+
+def test_supervise_log_rotate_reaches_its_log(tmp_path: Path) -> None:
+    from canflock.cli.main import build_parser
+    from canflock.cli.supervise import _options
+    from canflock.nodes.supervise import _writer
+
+    argv = ["supervise", "set-a", "--bus", "virtual:rot", "--log", str(tmp_path / "bus.asc"),
+            "--log-rotate", "30min,64MiB"]  # fmt: skip
+    _, _, where = _options(build_parser("supervise").parse_args(argv))
+    assert where.log_rotate == Rotation(max_bytes=64 << 20, every_s=1800.0)
+    writer = _writer(where)
+    assert writer is not None and writer.rotate == where.log_rotate
+    writer.stop()
+    assert bus_log_files(tmp_path) == [tmp_path / "bus-0000.asc"]
+
+
+def test_demo_bus_log_rotate_reaches_the_brokers_command_line(tmp_path: Path) -> None:
+    from canflock.cli.main import build_parser
+    from canflock.nodes.clock import WallClock
+    from canflock.nodes.demo import Demo, plan_demo
+    from canflock.rig import scenario_file
+
+    args = build_parser("demo").parse_args(["demo", "--bus-log-rotate", "1h,1GiB"])
+    rotate = parse_rotation(args.bus_log_rotate)
+    label, data = scenario_file.load_raw("set-a")
+    rig = scenario_file.rig_from_dict(data, label)
+    plan = plan_demo(rig, tmp_path, None, 1.0, False, None, ".log.gz", rotate)
+    started: dict[str, list[str]] = {}
+
+    class Launcher:  # records what would start
+        def start(self, argv: list[str], log: object) -> object:
+            started[argv[0] if argv[0] != "bus" else "broker"] = argv
+            return object()
+
+    (tmp_path / "logs").mkdir()
+    demo = Demo(plan, tmp_path / "scenario.toml", WallClock(), None, None, Launcher())  # type: ignore[arg-type]
+    demo.start_services()
+    argv = started["broker"]
+    assert argv[argv.index("--log") + 1] == str(tmp_path / "bus.log.gz")
+    assert parse_rotation(argv[argv.index("--log-rotate") + 1]) == rotate
+    default = plan_demo(rig, tmp_path, None, 1.0, False, None)
+    assert default.bus_log == ".log" and not default.bus_log_rotate.on  # defaults unchanged
 
 
 def _text(path: Path) -> str:
