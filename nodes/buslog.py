@@ -16,10 +16,12 @@ writer runs a thread of its own that cannot report a full disk.
 - A compressed log (``.log.gz``, ...) writes each of those pieces as one complete gzip member
   (RFC 1952 allows a file of many; ``gzip.open``, ``zcat`` and ``can.LogReader`` read them as
   one stream), in one write, so the file always ends at a member boundary and reads back whole
-  after a kill -9. The cost against one stream: on the demo's 60 s bus log (11.0 MB candump,
-  36 kB per flush of 0.2 s) level 6 gives 2.389 MB against 2.374 MB for one stream (+0.65 %;
-  ``gzip -6`` 2.37 MB), at 0.6 s of CPU per minute of bus; the cost grows on a quieter bus
-  (members of 8 kB: +2 %, of 2 kB: +13 %).
+  after a kill -9. The cost against one stream: the demo's 60 s bus log (11.0 MB candump,
+  3000 frames/s, 36 kB per flush of 0.2 s) written so at level 6 is 2.387 MB, one stream of
+  it 2.374 MB (+0.54 %; ``gzip -6``: 2.37 MB), and the compression takes about 1 % of a core
+  (0.5 s of CPU per minute of bus). The cost grows on a quieter bus (members of 8 kB: +2 %,
+  of 2 kB: +13 %). Per hour of that bus: .log 643 MB, .log.gz 140 MB, .blf 132 MB, .asc 715
+  MB, .asc.gz 154 MB.
 - ``.blf``: python-can packs records into compressed containers of 128 KiB; the containers
   filled so far go to the file as the text formats' records do, the last one and the
   header's counts at the end. A kill -9 leaves the whole containers written so far
@@ -32,24 +34,25 @@ writer runs a thread of its own that cannot report a full disk.
   (``stats()``), never raised into the bus.
 
 Rotation (``Rotation``, ``parse_rotation``: ``--log-rotate 1h``, ``256MB``, ``1h,1GiB``): the
-log is a sequence of segments ``<stem>-0000<suffix>``, ``<stem>-0001<suffix>``, ... (bus.log
-rotated: bus-0000.log, bus-0001.log; python-can picks the format from the suffix as ever),
-each a whole file of its format: at a rollover the segment gets its end (the .asc end line,
-the .blf last container and counts, the .mf4 file) and is closed, and the next one opened
-(a failing write there stops logging as any other). A segment ends before the first frame
-whose bus timestamp is ``every_s`` or more after the segment's first frame (the frames' time,
-not the wall clock's), or once ``max_bytes`` of it are on the disk (checked at each write, so
-a segment may exceed it by one write), whichever comes first; as python-can's
+log is a sequence of files, its segments ``<stem>-0000<suffix>``, ``<stem>-0001<suffix>``, ...
+(bus.log rotated: bus-0000.log, bus-0001.log; python-can picks the format from the suffix as
+ever), each a whole file of its format: at a rollover the segment gets its end (the .asc end
+line, the .blf last container and counts, the .mf4 file) and is closed, and the next one
+opened (a failing write there stops logging as any other). A segment ends before the first
+frame whose bus timestamp is ``every_s`` or more after the segment's first frame (the frames'
+time, not the wall clock's), or once ``max_bytes`` of it are on the disk (checked at each
+write, so a segment may exceed it by one write), whichever comes first; as python-can's
 ``SizedRotatingLogger`` does, the checks run as each frame arrives (``should_rollover``,
-``do_rollover``). Without rotation the log is the one file of the given name. A log starts
-by removing the segments (and, rotating, the one file) an earlier log of the same name left.
-``bus_log_files`` finds a run's segments in order (or its one file), and ``read_frames``
-reads them as one log.
+``do_rollover``). Without rotation the log is the one file of the given name. A log starts by
+removing the segments (and, rotating, the one file) an earlier log of the same name left.
+``bus_log_files`` finds a run's segments in order (or its one file), and ``read_frames`` reads
+them as one log.
 
-The channel column is the segment's name (``channel``): every frame is written with it (the
-frame itself is left as it was). .log and .txt keep the name; .csv has no channel column; the
-formats with a numbered channel (.asc, .blf, .trc, .mf4) get the number python-can derives
-from it (its trailing digits, +1 for .asc and .blf; 1 when there are none).
+The channel column is the bus segment's name (``channel``; the CAN segment, not a file of a
+rotated log): every frame is written with it (the frame itself is left as it was). .log and
+.txt keep the name; .csv has no channel column; the formats with a numbered channel (.asc,
+.blf, .trc, .mf4) get the number python-can derives from it (its trailing digits, +1 for .asc
+and .blf; 1 when there are none).
 """
 
 from __future__ import annotations
