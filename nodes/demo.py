@@ -36,7 +36,7 @@ import can
 import tomli_w
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog, log_format
+from canflock.nodes.buslog import NEVER, BusLog, Rotation, log_format
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.samples import PART_ROWS
@@ -208,6 +208,7 @@ class DemoPlan:
     duration_s: float  # inf: until stopped
     bus_log: str = ".log"  # the bus log's format: bus<bus_log> (canflock.nodes.buslog)
     part_rows: int = PART_ROWS  # the nodes' samples go to parts of this many rows
+    bus_log_rotate: Rotation = NEVER  # its segments bus-NNNN<bus_log>, when on
 
     @property
     def hop(self) -> bool:
@@ -230,6 +231,7 @@ def plan_demo(
     view: str | None,
     bus_log: str = ".log",
     part_rows: int = PART_ROWS,
+    bus_log_rotate: Rotation = NEVER,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
     a bus log format that cannot be written)."""
@@ -244,7 +246,7 @@ def plan_demo(
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration, bus_log, part_rows,
+        duration, bus_log, part_rows, bus_log_rotate,
     )  # fmt: skip
 
 
@@ -264,6 +266,7 @@ def run_demo(
     launch: Mode = "fork",
     bus_log: str = ".log",
     part_rows: int = PART_ROWS,
+    bus_log_rotate: Rotation = NEVER,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -272,8 +275,11 @@ def run_demo(
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
     wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
     ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default);
-    ``part_rows``: the rows of the nodes' sample parts. ``duration_s`` inf: until stopped."""
-    plan = plan_demo(rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows)
+    ``part_rows``: the rows of the nodes' sample parts; ``bus_log_rotate``: the bus log's
+    rotation into segments (never by default). ``duration_s`` inf: until stopped."""
+    plan = plan_demo(  # before anything
+        rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate
+    )
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
@@ -346,12 +352,14 @@ class Demo:
             self.services.token = self.services.zenoh.liveliness().declare_token(
                 rig_key(p.tag, "nodes", "supervisor")
             )
+        rotate = ["--log-rotate", p.bus_log_rotate.spec()] if p.bus_log_rotate.on else []
         segments = [("broker", p.url, "bus")] if p.own_broker else []
         segments += [("broker-b", p.follower_url, "bus-b")] if p.hop else []
         for name, url, stem in segments:
             start(name, [
                 "bus", "serve", url.split(":", 1)[1], self.scenario,
-                "--log", str(run / f"{stem}{p.bus_log}"), "--stats-out", str(run / f"{stem}.json"),
+                "--log", str(run / f"{stem}{p.bus_log}"), *rotate,
+                "--stats-out", str(run / f"{stem}.json"),
             ], self.logs)  # fmt: skip
         if p.hop:  # the followers' segment, joined to the leader's by two gateways
             for name, seg_url in (("gateway-a", p.url), ("gateway-b", p.follower_url)):
@@ -369,8 +377,9 @@ class Demo:
         self._sup = Supervisor(bus, p.rig)
         if not p.own_broker:  # no broker to log the bus: the supervisor logs every frame
             self.writer = BusLog(
-                p.run / f"bus{p.bus_log}", parse_url(p.url).segment, who="canflock demo"
-            )
+                p.run / f"bus{p.bus_log}", parse_url(p.url).segment, who="canflock demo",
+                rotate=p.bus_log_rotate,
+            )  # fmt: skip
             self.sup.writer = self.writer
         if p.zenoh:
             zargs = ["--rig", p.tag, "--connect", self.endpoint]
