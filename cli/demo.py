@@ -11,10 +11,8 @@ from typing import Any
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from canflock.cli.common import BUS_HELP, positive_int
+    from canflock.cli.common import BUS_HELP
     from canflock.cli.options import deprecated_alias
-    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
-    from canflock.nodes.samples import PART_ROWS
 
     p = sub.add_parser(
         "demo", help="run the whole rig: bus, leader and every motor as separate processes",
@@ -47,18 +45,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--bus", help=f"use this bus instead of a simulated one (e.g. socketcan:vcan0): {BUS_HELP}"
     )
     p.add_argument(
-        "--bus-log-format",
-        default="log",
-        metavar="SUFFIX",
-        help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
-    )
-    p.add_argument(
-        "--bus-log-rotate",
-        default="off",
-        metavar="SPEC",
-        help=f"the bus log in segments: {ROTATE_HELP}",
-    )
-    p.add_argument(
         "--duration",
         type=duration_arg,
         metavar="S|forever",
@@ -66,16 +52,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "cleanly as the end of a duration (default: the scenario's duration_s)",
     )
     p.add_argument("--followers", type=int, metavar="N", help="scale the rig to N followers")
-    p.add_argument(
-        "--part-rows",
-        type=positive_int,
-        default=PART_ROWS,
-        metavar="N",
-        help="each node streams its samples to nodes/<name>/part-NNNNNN.npz every N rows, so "
-        f"its memory stays bounded for any duration (default {PART_ROWS}: 16 s at 1 kHz)",
-    )
     deprecated_alias(p, "--motors", "followers")
-    p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
+    _add_run_folder_args(p)
     p.add_argument(
         "--view",
         nargs="?",
@@ -103,6 +81,35 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "interpreter (1-2 s of CPU each); the same processes, logs and signals either way",
     )
     p.set_defaults(func=_run)
+
+
+def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
+    """--out and how the run folder's files are written: the bus log, the samples' parts."""
+    from canflock.cli.common import positive_int
+    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
+    from canflock.nodes.samples import PART_ROWS
+
+    p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
+    p.add_argument(
+        "--bus-log-format",
+        default="log",
+        metavar="SUFFIX",
+        help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
+    )
+    p.add_argument(
+        "--bus-log-rotate",
+        default="off",
+        metavar="SPEC",
+        help=f"the bus log in segments: {ROTATE_HELP}",
+    )
+    p.add_argument(
+        "--part-rows",
+        type=positive_int,
+        default=PART_ROWS,
+        metavar="N",
+        help="each node streams its samples to nodes/<name>/part-NNNNNN.npz every N rows, so "
+        f"its memory stays bounded for any duration (default {PART_ROWS}: 16 s at 1 kHz)",
+    )
 
 
 def _check_view(args: argparse.Namespace) -> None:

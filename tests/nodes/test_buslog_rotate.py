@@ -413,7 +413,7 @@ def test_demo_bus_log_rotate_reaches_the_brokers_command_line(tmp_path: Path) ->
     rotate = parse_rotation(args.bus_log_rotate)
     label, data = scenario_file.load_raw("set-a")
     rig = scenario_file.rig_from_dict(data, label)
-    plan = plan_demo(rig, tmp_path, None, 1.0, False, None, ".log.gz", rotate)
+    plan = plan_demo(rig, tmp_path, None, 1.0, False, None, ".log.gz", bus_log_rotate=rotate)
     started: dict[str, list[str]] = {}
 
     class Launcher:  # records what would start

@@ -20,6 +20,7 @@ import pytest
 from canflock.nodes import buslog, runfolder
 from canflock.nodes.buslog import BusLog
 from canflock.nodes.runfolder import save_outputs
+from canflock.nodes.supervisor import EmcyLog
 from canflock.studies.faults.campaign import LOSS_PERIODS, Fault, Step, Watch, campaign, select
 from canflock.studies.faults.check import Follower, read_bus_log, reference_gaps
 
@@ -121,7 +122,7 @@ class FakeCtx:
         self.rig = SimpleNamespace(network=SimpleNamespace(heartbeat_ms=100.0))
         self.children = [SimpleNamespace(name="leader", node_id=0)]
         self.sup = SimpleNamespace(
-            seen={}, emergencies=[], bus_errors=0, bus=SimpleNamespace(tec=0, rec=0)
+            seen={}, emergencies=EmcyLog(), bus_errors=0, bus=SimpleNamespace(tec=0, rec=0)
         )  # the bus has ErrorCounters (and BrokerControl once a test gives it control())
         self.services = SimpleNamespace(zenoh=None)
         self.run = Path("/nonexistent")
