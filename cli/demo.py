@@ -86,21 +86,24 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
     """--out and how the run folder's files are written: the bus log, the samples' parts."""
     from canflock.cli.common import positive_int
-    from canflock.nodes.buslog import ROTATE_HELP, SUFFIX_HELP
+    from canflock.nodes.buslog import DEFAULT_BUS_LOG, ROTATE_HELP, SUFFIX_HELP
     from canflock.nodes.samples import PART_ROWS
 
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
     p.add_argument(
         "--bus-log-format",
-        default="log",
+        default=DEFAULT_BUS_LOG.lstrip("."),
         metavar="SUFFIX",
-        help=f"write the run folder's bus log as bus.SUFFIX (default log): {SUFFIX_HELP}",
+        help="write the run folder's bus log as bus.SUFFIX (default log.gz, candump "
+        f"gzip-compressed: can.LogReader and zcat read it): {SUFFIX_HELP}",
     )
     p.add_argument(
         "--bus-log-rotate",
-        default="off",
+        default="auto",
         metavar="SPEC",
-        help=f"the bus log in segments: {ROTATE_HELP}",
+        help="the bus log in segments bus-NNNN.SUFFIX (default auto: every hour of bus time "
+        "for a run longer than an hour or --duration forever, else one file; 'off': one "
+        f"file): {ROTATE_HELP}",
     )
     p.add_argument(
         "--part-rows",
@@ -169,7 +172,11 @@ def _run(args: argparse.Namespace) -> int:
             log_format(f"bus{bus_log}")
         except BusLogError as exc:
             raise UsageError(f"--bus-log-format: {exc}") from None
-        bus_log_rotate = bus_log_rotation(args.bus_log_rotate, "--bus-log-rotate")
+        bus_log_rotate = (
+            None
+            if args.bus_log_rotate == "auto"
+            else bus_log_rotation(args.bus_log_rotate, "--bus-log-rotate")
+        )
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run = args.out or Path("runs") / f"demo-{stamp}"
         check_output_dir(run, "--out")

@@ -105,6 +105,12 @@ SUFFIX_HELP: Final = (
 )
 
 
+#: the demo's bus log: candump, gzip-compressed (4.6 times smaller; whole after a kill -9)
+DEFAULT_BUS_LOG: Final = ".log.gz"
+#: a run longer than this (or endless) rotates its bus log every LONG_RUN_S of bus time
+LONG_RUN_S: Final = 3600.0
+
+
 class BusLogError(ValueError):
     """A bus log canflock cannot write as asked: a file name whose format it does not write,
     a rotation it does not understand (one sentence, with the fix)."""
@@ -668,3 +674,9 @@ def find_bus_log(folder: Path, stem: str = "bus") -> Path:
     when there is none); of a rotated log its first segment (``bus_log_files``: all)."""
     files = bus_log_files(folder, stem)
     return files[0] if files else folder / f"{stem}.log"
+
+
+def long_run_rotation(duration_s: float) -> Rotation:
+    """The demo's default rotation of its bus log: hourly segments for a run longer than an
+    hour (or one until stopped), one file otherwise."""
+    return Rotation(every_s=LONG_RUN_S) if duration_s > LONG_RUN_S else NEVER

@@ -36,7 +36,14 @@ import can
 import tomli_w
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import NEVER, BusLog, Rotation, log_format
+from canflock.nodes.buslog import (
+    DEFAULT_BUS_LOG,
+    NEVER,
+    BusLog,
+    Rotation,
+    log_format,
+    long_run_rotation,
+)
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
 from canflock.nodes.samples import PART_ROWS
@@ -206,7 +213,7 @@ class DemoPlan:
     view: str | None
     tag: str  # the rig's name on zenoh and the segment's name
     duration_s: float  # inf: until stopped
-    bus_log: str = ".log"  # the bus log's format: bus<bus_log> (canflock.nodes.buslog)
+    bus_log: str = DEFAULT_BUS_LOG  # the bus log's format: bus<bus_log> (nodes.buslog)
     part_rows: int = PART_ROWS  # the nodes' samples go to parts of this many rows
     bus_log_rotate: Rotation = NEVER  # its segments bus-NNNN<bus_log>, when on
 
@@ -229,12 +236,12 @@ def plan_demo(
     duration_s: float | None,
     zenoh: bool,
     view: str | None,
-    bus_log: str = ".log",
+    bus_log: str = DEFAULT_BUS_LOG,
     part_rows: int = PART_ROWS,
-    bus_log_rotate: Rotation = NEVER,
+    bus_log_rotate: Rotation | None = None,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
-    a bus log format that cannot be written)."""
+    a bus log format that cannot be written). ``bus_log_rotate`` None: ``long_run_rotation``."""
     log_format(f"bus{bus_log}")
     hop = rig.network.gateway_hop
     if hop and not (zenoh and bus_url is None):
@@ -246,7 +253,8 @@ def plan_demo(
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration, bus_log, part_rows, bus_log_rotate,
+        duration, bus_log, part_rows,
+        long_run_rotation(duration) if bus_log_rotate is None else bus_log_rotate,
     )  # fmt: skip
 
 
@@ -264,9 +272,9 @@ def run_demo(
     screenshot: bool = True,
     clock: Clock | None = None,
     launch: Mode = "fork",
-    bus_log: str = ".log",
+    bus_log: str = DEFAULT_BUS_LOG,
     part_rows: int = PART_ROWS,
-    bus_log_rotate: Rotation = NEVER,
+    bus_log_rotate: Rotation | None = None,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -274,9 +282,10 @@ def run_demo(
     viewer URL) shows the recording live. ``hooks`` (the fault campaign) is called once the
     rig has started and at every pass of the run loop. ``clock``: what the demo waits on (the
     wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
-    ``bus_log``: the bus log's suffix, its format (bus.log, candump, by default);
-    ``part_rows``: the rows of the nodes' sample parts; ``bus_log_rotate``: the bus log's
-    rotation into segments (never by default). ``duration_s`` inf: until stopped."""
+    ``bus_log``: the bus log's suffix, its format (bus.log.gz, gzip-compressed candump, by
+    default); ``part_rows``: the rows of the nodes' sample parts; ``bus_log_rotate``: the bus
+    log's rotation into segments (default: ``long_run_rotation``). ``duration_s`` inf: until
+    stopped."""
     plan = plan_demo(  # before anything
         rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate
     )

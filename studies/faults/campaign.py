@@ -37,6 +37,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeGuard
 
+from canflock.nodes.buslog import Rotation
 from canflock.nodes.demo import RunContext, run_demo
 from canflock.protocol.ids import EmcyReason, MotorStatus
 from canflock.rig.rig import Rig
@@ -49,6 +50,11 @@ PRESENCE_QUERY_S = 0.2  # how long a presence query may take
 PRESENCE_POLL_S = 0.25  # look at the presence tokens at least this often
 MONITOR_S = 0.05  # bus faults: the broker's statistics (error frames, node states) this often
 SCHED_SLACK_S = 0.05  # bounds seen by the supervisor's loop allow this much lateness
+#: every run rotates its files within its few seconds, so that a kill -9 hits a rotated run
+#: and the check reads its newest files: sample parts of 1000 rows (2 s at the campaign's
+#: 500 Hz), bus log segments of 2 s of bus time
+PART_ROWS = 1000
+ROTATE = Rotation(every_s=2.0)
 
 # What a step may do (faults.toml's `action`): whether it names a target (a node or service)
 # and what its `arg` is (None: it takes none)
@@ -631,6 +637,8 @@ def run_fault(
             zenoh=fault.zenoh,
             hooks=watch,
             screenshot=False,
+            part_rows=PART_ROWS,
+            bus_log_rotate=ROTATE,
         )
         code, summary, dead, error = result.exit_code, result.summary, result.dead, None
         warnings = result.warnings

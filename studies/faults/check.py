@@ -22,7 +22,13 @@ import can
 import numpy as np
 
 from canflock.nodes.buslog import bus_log_files, log_format, read_frames
-from canflock.nodes.samples import SamplesError, read_samples
+from canflock.nodes.samples import (
+    SamplesError,
+    iter_parts,
+    part_files,
+    read_samples,
+    sample_names,
+)
 from canflock.protocol.codec import codec
 from canflock.protocol.ids import REFERENCE_ID, MotorStatus
 from canflock.rig.rig import Rig
@@ -191,6 +197,25 @@ def check_rrd(path: Path, complete: bool) -> str | None:
     return None
 
 
+def unreadable_parts(run: Path) -> list[str]:
+    """The nodes' sample parts (``nodes/<name>/part-*.npz``) that do not read back whole, the
+    newest of each node too (a kill -9 of its writer included), and gaps in their numbering;
+    [] when every part reads."""
+    out = []
+    nodes = run / "nodes"
+    for name in sample_names(nodes) if nodes.is_dir() else []:
+        files = part_files(nodes, name)
+        numbers = [int(p.stem.split("-")[1]) for p in files]
+        if numbers != list(range(len(numbers))):
+            out.append(f"nodes/{name}: parts missing between {numbers[0]} and {numbers[-1]}")
+        try:
+            for _ in iter_parts(nodes, name):
+                pass
+        except SamplesError as exc:
+            out.append(str(exc).replace(str(run) + "/", ""))
+    return out
+
+
 def tracebacks(run: Path) -> list[str]:
     """Logs with a Python traceback (a crash is never an acceptable outcome)."""
     logs = run / "logs"
@@ -299,6 +324,7 @@ def judge(fr: FaultRun, rig: Rig) -> Row:
     rec = recorder_stats(fr.run)
     row.outcome, failures, finals = outcome(fr, motors, rec)
     row.failures += failures
+    row.failures += unreadable_parts(fr.run)
     lost = data_lost(fr, motors, rec, (t_inj, t_end))
     row.data_lost = lost.text
     row.failures += lost.failures

@@ -10,6 +10,7 @@ import errno
 import gzip
 import importlib.util
 import json
+import math
 import os
 import signal
 import subprocess
@@ -428,7 +429,9 @@ def test_demo_bus_log_rotate_reaches_the_brokers_command_line(tmp_path: Path) ->
     assert argv[argv.index("--log") + 1] == str(tmp_path / "bus.log.gz")
     assert parse_rotation(argv[argv.index("--log-rotate") + 1]) == rotate
     default = plan_demo(rig, tmp_path, None, 1.0, False, None)
-    assert default.bus_log == ".log" and not default.bus_log_rotate.on  # defaults unchanged
+    assert default.bus_log == ".log.gz" and not default.bus_log_rotate.on  # 1 s: one file
+    forever = plan_demo(rig, tmp_path, None, math.inf, False, None)
+    assert forever.bus_log_rotate == Rotation(every_s=3600.0)  # an endless run: hourly
 
 
 def _text(path: Path) -> str:

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from canflock.control.topology import star
+from canflock.nodes.buslog import bus_log_files, read_frames
 from canflock.nodes.samples import read_samples
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
@@ -153,7 +154,9 @@ def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
     normal_run: NormalRun,
 ) -> None:
     out = normal_run.out
-    frames = list(can.LogReader(out / "bus.log"))
+    # compressed by default; an endless run rotates it hourly: its first segment
+    assert [p.name for p in bus_log_files(out)] == ["bus-0000.log.gz"]
+    frames = list(read_frames(out))
     s = json.loads((out / "summary.json").read_text())
     refs = [f for f in frames if f.arbitration_id == ids.REFERENCE_ID]
     assert len(refs) == s["nodes"]["leader"]["frames_sent"] > 0  # the log has every one
@@ -180,11 +183,12 @@ def test_run_folder_has_the_bus_log_node_files_and_per_frame_latency(
 ANGLE_QUANTUM = 1e-7  # rad: angle_rad of the Reference and State frames (protocol/canflock.dbc)
 
 
-def _bus_angles(log: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per node (0 the leader's reference, 1..n the followers): (times, angles) from the log."""
+def _bus_angles(run: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per node (0 the leader's reference, 1..n the followers): (times, angles) from the
+    run's bus log."""
     db = codec()
     found: list[tuple[list[float], list[float]]] = [([], []) for _ in range(n + 1)]
-    for f in can.LogReader(log):
+    for f in read_frames(run):
         kind, node = ids.classify(f.arbitration_id)
         if kind == ids.FrameKind.REFERENCE:
             node = 0
@@ -226,7 +230,7 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     assert np.isfinite(theta).all()
     np.testing.assert_allclose(D, theta[:, :, None] - theta[:, None, :], atol=1e-12)  # eq. 4
     # ... and each is the angle of one of the last frames of that node on the bus
-    bus = _bus_angles(out / "bus.log", n)
+    bus = _bus_angles(out, n)
     start = max(t[0] for t, _ in bus)
     checked = 0
     for k in np.flatnonzero(ticks > start + 0.05):
@@ -248,11 +252,11 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     assert (star(n) == A).all()
 
 
-def last_emcy_reasons(log: Path) -> dict[int, int]:
-    """Per node: the reason of its last EMCY in the bus log so far (whole lines only)."""
+def last_emcy_reasons(run: Path) -> dict[int, int]:
+    """Per node: the reason of its last EMCY in the run's bus log so far (whole lines only)."""
     last: dict[int, int] = {}
-    if log.exists():
-        for f in can.LogReader(log):
+    if bus_log_files(run):
+        for f in read_frames(run):
             kind, node = ids.classify(f.arbitration_id)
             if kind == ids.FrameKind.EMCY and node is not None and len(f.data) >= 4:
                 last[node] = f.data[3]
@@ -269,7 +273,7 @@ def test_stopping_the_leader_brings_every_follower_to_a_safe_stop(tmp_path: Path
     timeout = int(ids.EmcyReason.REFERENCE_TIMEOUT)
 
     def safe_stopped() -> bool:
-        reasons = last_emcy_reasons(tmp_path / "bus.log")
+        reasons = last_emcy_reasons(tmp_path)
         return all(reasons.get(i) == timeout for i in (1, 2))
 
     try:
@@ -377,7 +381,7 @@ def test_sigterm_stops_an_endless_run_cleanly_with_a_summary(normal_run: NormalR
     # the summary joined every received reference across the parts, as one run
     rx = read_samples(out / "nodes", "motor-2")
     assert rx is not None and s["latency_s"]["motor-2"]["reference"]["n"] == rx["rx_counter"].size
-    assert (out / "bus.log").stat().st_size > 0
+    assert (out / "bus-0000.log.gz").stat().st_size > 0
     assert (out / "demo.rrd").stat().st_size > 0 and (out / "demo.png").exists()
 
 
@@ -449,14 +453,10 @@ def test_a_gateway_hop_puts_the_followers_on_a_segment_of_their_own(tmp_path: Pa
     assert code == 0, text
     s = json.loads((tmp_path / "summary.json").read_text())
     assert not s["dead"] and not s["missed_start"]
-    on_b = [
-        line.split()[2].split("#")[0] for line in (tmp_path / "bus-b.log").read_text().splitlines()
-    ]
-    assert f"{ids.REFERENCE_ID:03X}" in on_b  # the leader's frames reached segment b
-    on_a = {
-        line.split()[2].split("#")[0] for line in (tmp_path / "bus.log").read_text().splitlines()
-    }
-    assert f"{ids.state_id(1):03X}" in on_a  # and the follower's states came back
+    on_b = {f.arbitration_id for f in read_frames(tmp_path, "bus-b")}
+    assert ids.REFERENCE_ID in on_b  # the leader's frames reached segment b
+    on_a = {f.arbitration_id for f in read_frames(tmp_path)}
+    assert ids.state_id(1) in on_a  # and the follower's states came back
     for seg in ("a", "b"):
         g = json.loads((tmp_path / "nodes" / f"gateway-{seg}.json").read_text())
         assert g["bus_send_failed"] == 0 and g["payload_errors"] == 0, g
