@@ -51,9 +51,9 @@ PRESENCE_POLL_S = 0.25  # look at the presence tokens at least this often
 MONITOR_S = 0.05  # bus faults: the broker's statistics (error frames, node states) this often
 SCHED_SLACK_S = 0.05  # bounds seen by the supervisor's loop allow this much lateness
 #: every run rotates its files within its few seconds, so that a kill -9 hits a rotated run
-#: and the check reads its newest files: sample parts of 1000 rows (2 s at the campaign's
-#: 500 Hz), bus log segments of 2 s of bus time
-PART_ROWS = 1000
+#: and the check reads its newest files: sample parts of 250 rows (0.5 s at the campaign's
+#: 500 Hz: the killed node has some), bus log segments of 2 s of bus time
+PART_ROWS = 250
 ROTATE = Rotation(every_s=2.0)
 
 # What a step may do (faults.toml's `action`): whether it names a target (a node or service)
