@@ -22,13 +22,16 @@ from canflock.control.scenario import Scenario
 
 
 def check_scenario(s: Scenario) -> None:
-    """``check_plugins`` for one scenario: its controller, plant and reference."""
-    from canflock.control.law import check_plugin
-
+    """``check_plugins`` for one scenario: its controller, plant and reference. Only a
+    plugin's law and plant are compiled here, so a rig of built-ins is checked without
+    importing numba (the demo's own process then needs it only for its summary)."""
     _check_reference(s)
     if plugins.plant_of(s.plant) not in plugins.PLANTS.builtin.values():
         _check_plant(s)
-    check_plugin(s.controller, s.adjacency, np.array([0.0, *s.initial.theta_rad]), s.dt)
+    if plugins.plugin_of(s.controller) not in plugins.BUILTIN.values():
+        from canflock.control.law import check
+
+        check(s.controller, s.adjacency, np.array([0.0, *s.initial.theta_rad]), s.dt)
 
 
 def _check_reference(s: Scenario) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 from canflock.control import gains
 from canflock.control.compiled import Kernels, kernels_for
 from canflock.control.errors import ParamError
-from canflock.control.plugins import BUILTIN, ControllerPlugin, Dynamics, PluginError, plugin_of
+from canflock.control.plugins import ControllerPlugin, Dynamics, PluginError, plugin_of
 
 
 @dataclass(frozen=True)
@@ -78,12 +78,6 @@ def check(controller: object, A: np.ndarray, theta0: np.ndarray, dt: float) -> N
         raise PluginError(
             f"controller {plugin.name!r}: its step raised {type(exc).__name__}: {exc}"
         ) from None
-
-
-def check_plugin(controller: object, A: np.ndarray, theta0: np.ndarray, dt: float) -> None:
-    """``check`` for a plugin's controller; nothing for a built-in law (those are tested)."""
-    if plugin_of(controller) not in BUILTIN.values():
-        check(controller, A, theta0, dt)
 
 
 def _numba_reason(exc: Exception) -> str:
