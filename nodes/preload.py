@@ -8,6 +8,12 @@ numba's cache, compiling them once if the cache is cold. It opens no bus, no ses
 file, and starts no thread of its own, so the forked processes begin clean. (numpy's OpenBLAS
 keeps a worker thread; OpenBLAS stops it for a fork.)
 
+What it imported is then frozen (``gc.freeze``): the forked nodes share those pages with the
+server until they write to them, and a garbage collection in a node (``run_realtime`` runs one
+before its loop) would otherwise write to the header of every object of the preload, copying
+its pages into each node: about 25 MB more private memory in each of the leader, the motors and
+the bridge (bench/bench_rss.py).
+
 Not rerun: importing it starts a tokio runtime and jemalloc's background thread, which a fork
 would leave half there in every node. The recorder imports it itself, after the fork.
 
@@ -17,6 +23,7 @@ it needs itself, as with ``--launch exec``.
 
 from __future__ import annotations
 
+import gc
 import sys
 
 
@@ -36,6 +43,8 @@ def _preload() -> None:
     from canflock.rig.scenario_file import load_rig
 
     node_kernels(load_rig("set-a").scenario)
+    gc.collect()
+    gc.freeze()  # see the module docstring: a node's collections skip all of this
 
 
 try:

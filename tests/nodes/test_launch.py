@@ -74,17 +74,19 @@ def test_a_bad_mode_is_refused() -> None:
 def test_the_preload_starts_no_thread_and_leaves_rerun_to_the_recorder() -> None:
     """The fork server forks from the state this import leaves: no thread of its own (a lock
     held by another thread at the fork stays held in every node), no tokio runtime (rerun's),
-    only numpy's OpenBLAS worker, which OpenBLAS stops for a fork."""
+    only numpy's OpenBLAS worker, which OpenBLAS stops for a fork; and what it imported frozen
+    (gc.freeze), so that a node's garbage collection does not copy the shared pages."""
     code = (
-        "import os, sys, threading\n"
+        "import gc, os, sys, threading\n"
         "import canflock.nodes.preload\n"
         "comm = [open(f'/proc/self/task/{t}/comm').read().strip()\n"
         "        for t in os.listdir('/proc/self/task')]\n"
         "print(threading.active_count(), sorted(set(comm)), 'rerun' in sys.modules,\n"
-        "      'zenoh' in sys.modules, 'canflock.nodes.motor' in sys.modules)\n"
+        "      'zenoh' in sys.modules, 'canflock.nodes.motor' in sys.modules,\n"
+        "      gc.get_freeze_count() > 10000)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split("\n")[0] == "1 ['python'] False True True", out
+    assert out.stdout.split("\n")[0] == "1 ['python'] False True True True", out
     assert out.stderr == "", out.stderr  # the preload did not fail
 
 
