@@ -25,6 +25,9 @@ COMMANDS = (
     "snapshot", "zenoh-router", "bus", "vcan", "vcan-vm", "supervise", "experiment", "gateway",
     "faults", "eds", "nmt",
 )  # fmt: skip
+#: the rig's processes (what the demo starts): python-can loads in them without asammdf, which
+#: only an .mf4 bus log needs, and the broker loads when its log is one (canflock.sim_bus.mf4)
+WITHOUT_MF4 = ("leader", "motor", "bridge", "gateway", "record", "view", "zenoh-router", "bus")
 #: what ``--version`` names beside canflock (distribution names; the extras may be missing)
 VERSIONS_OF = ("python-can", "cantools", "numpy", "numba", "eclipse-zenoh", "rerun-sdk")
 EXIT_PIPE = 128 + 13  # a shell's code for a process ended by SIGPIPE
@@ -99,6 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command(argv)
+    if command in WITHOUT_MF4:
+        from canflock.sim_bus import mf4
+
+        mf4.defer()
     parser = build_parser(command)
     try:
         try:

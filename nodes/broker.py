@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from canflock.nodes import runfolder
-from canflock.nodes.buslog import BusLog, BusLogError
+from canflock.nodes.buslog import BusLog, BusLogError, log_format
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.errors import SetupError
 from canflock.nodes.stop import Stop
+from canflock.sim_bus import mf4
 from canflock.sim_bus.broker import Broker
 from canflock.sim_bus.config import BusConfig
 from canflock.sim_bus.url import parse_url
@@ -71,6 +72,8 @@ def _open_log(path: Path | None, segment: str) -> BusLog | None:
     if path is None:
         return None
     try:
+        if log_format(path) == ".mf4":
+            mf4.load()  # python-can's .mf4 writer, deferred in the rig's processes
         path.parent.mkdir(parents=True, exist_ok=True)
         return BusLog(path, channel=segment, who=WHO)
     except (OSError, BusLogError) as exc:

@@ -12,7 +12,9 @@ What it imported is then frozen (``gc.freeze``): the forked nodes share those pa
 server until they write to them, and a garbage collection in a node (``run_realtime`` runs one
 before its loop) would otherwise write to the header of every object of the preload, copying
 its pages into each node: about 25 MB more private memory in each of the leader, the motors and
-the bridge (bench/bench_rss.py).
+the bridge (bench/bench_rss.py). Not asammdf either (``canflock.sim_bus.mf4``): where the mf4
+extra is installed python-can would import it, and pandas with it, for a bus log's .mf4 that no
+node writes (the broker imports it when its log is one).
 
 Not rerun: importing it starts a tokio runtime and jemalloc's background thread, which a fork
 would leave half there in every node. The recorder imports it itself, after the fork.
@@ -29,6 +31,10 @@ import sys
 
 def _preload() -> None:
     import importlib.util
+
+    from canflock.sim_bus import mf4
+
+    mf4.defer()  # python-can without asammdf: a node writes no .mf4 (the broker loads it)
 
     if importlib.util.find_spec("zenoh") is not None:  # the zenoh extra, where installed
         import zenoh  # noqa: F401  (no thread until a session opens)
