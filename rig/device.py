@@ -16,7 +16,7 @@ from importlib import metadata
 from canflock.control import gains
 from canflock.control.plugins import kind_of
 from canflock.protocol import motor_od
-from canflock.rig import reference
+from canflock.rig.bounds import BOUNDS, field_prose
 from canflock.rig.rig import Network, Rig
 
 #: the preset whose motors the shipped EDS describes (the rig every command defaults to)
@@ -41,7 +41,7 @@ def _prose(cls: type) -> dict[str, str]:
     out: dict[str, str] = {}
     for klass in cls.__mro__:
         if dataclasses.is_dataclass(klass) and klass.__doc__:
-            found = reference.field_prose(inspect.cleandoc(klass.__doc__), names)[1]
+            found = field_prose(inspect.cleandoc(klass.__doc__), names)[1]
             for key, text in found.items():
                 out.setdefault(key, text)
     return out
@@ -60,7 +60,7 @@ def device(rig: Rig) -> motor_od.Device:
     ctrl = s.controller
     found = gains.gains(ctrl)
     prose = _prose(type(ctrl))
-    bounds = reference.BOUNDS.get(type(ctrl), {})
+    bounds = BOUNDS.get(type(ctrl), {})
     gain_rows = tuple(
         motor_od.Gain(
             g.name,
@@ -70,7 +70,7 @@ def device(rig: Rig) -> motor_od.Device:
         for g in found
     )
     net_prose = _prose(Network)
-    net_bounds = reference.BOUNDS[Network]
+    net_bounds = BOUNDS[Network]
     period_ms = s.dt * 1000.0
 
     def whole_ms(x: float) -> int:

@@ -202,7 +202,7 @@ def test_every_bound_on_the_pages_is_the_validators(
     if not stated and not note:
         for x in (-1, 0, 10**6):
             assert not _refused(file, key, error(x)), (
-                f"{key} = {x} is refused ({error(x)}): state its bound in reference.BOUNDS"
+                f"{key} = {x} is refused ({error(x)}): state its bound in canflock.rig.bounds.BOUNDS"
             )
 
 

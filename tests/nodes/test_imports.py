@@ -20,10 +20,14 @@ from pathlib import Path
 import pytest
 
 #: not needed by any node of the rig (recording, plotting, dataframes, the DBC parser, the
-#: terminal UI; zenoh only with --connect, which these runs do not give)
+#: terminal UI; zenoh only with --connect, which these runs do not give): libraries by their
+#: top-level name, canflock's modules by their full name
 NEVER = (
     "zenoh", "rerun", "rerun_bindings", "pyarrow", "pandas", "matplotlib", "scipy",
     "asammdf", "cantools", "rich", "jinja2",
+    # canflock's own: the file-format pages and the sweep files' schemas, the studies
+    "canflock.rig.reference", "canflock.rig.sweep", "canflock.rig.sweep_schema",
+    "canflock.studies",
 )  # fmt: skip
 #: the compiler: only a node that runs a compiled law or plant (a motor; a motor leader)
 COMPILER = ("numba", "llvmlite")
@@ -83,7 +87,8 @@ def modules_of(argv: list[str], up: Path, tmp_path: Path) -> set[str]:
 
 
 def loaded(modules: set[str], names: tuple[str, ...]) -> list[str]:
-    return sorted({m.split(".")[0] for m in modules} & set(names))
+    """Which of ``names`` (libraries by top-level name, or modules by full name) are loaded."""
+    return sorted(({m.split(".")[0] for m in modules} | modules) & set(names))
 
 
 @pytest.mark.parametrize(
