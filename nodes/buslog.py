@@ -236,6 +236,16 @@ def log_format(path: Path | str) -> str:
     return kind
 
 
+def written_channel(kind: str, channel: str) -> str:
+    """The channel a frame is written with: the segment's name, but for .mf4 (whose channel
+    is one byte) the name with its trailing number taken modulo 256 (python-can derives the
+    number from it; ``demo-22105-58164`` would overflow)."""
+    number = channel2int(channel)
+    if kind != ".mf4" or number is None or number < 256:
+        return channel
+    return str(number % 256)
+
+
 class TRCWriter(can.TRCWriter):
     """python-can's TRC 2.1 writer with the record types it leaves out (it drops them with a
     warning each): RR remote frames, FD and FB CAN FD frames (the L column their DLC code),
@@ -371,6 +381,7 @@ class BusLog(can.Listener):
         self.path = path
         self.kind = log_format(path)
         self.channel = channel
+        self._written_channel = written_channel(log_format(path), channel)
         self.who = who
         self.flush_s = flush_s
         self.clock = clock
@@ -420,7 +431,7 @@ class BusLog(can.Listener):
         try:
             if self.logged == self._first:
                 self._t0 = msg.timestamp
-            msg.channel = self.channel
+            msg.channel = self._written_channel
             self._writer.on_message_received(msg)
             self.logged += 1
             if self.clock() >= self._next_flush or (

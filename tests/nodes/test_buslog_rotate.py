@@ -437,3 +437,11 @@ def test_demo_bus_log_rotate_reaches_the_brokers_command_line(tmp_path: Path) ->
 def _text(path: Path) -> str:
     data = path.read_bytes()
     return (gzip.decompress(data) if path.name.endswith(".gz") else data).decode()
+
+
+def test_an_mf4_log_gets_a_channel_number_of_one_byte() -> None:
+    from canflock.nodes.buslog import written_channel
+
+    assert written_channel(".mf4", "demo-22105-58164") == str(58164 % 256)
+    assert written_channel(".mf4", "can0") == "can0"  # small numbers pass as they are
+    assert written_channel(".log", "demo-22105-58164") == "demo-22105-58164"
