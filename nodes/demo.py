@@ -562,7 +562,11 @@ class Demo:
         if not result.missed_start:
             from canflock.nodes.summary import summarize_run  # the lockstep simulator: numba
 
-            summary = summarize_run(run, self.plan.rig, result.dead, ran)
+            def progress(done: int, windows: int) -> None:
+                if self.status:
+                    self.status(f"summary: {done}/{windows} windows of the run read")
+
+            summary = summarize_run(run, self.plan.rig, result.dead, ran, progress=progress)
             summary["emcy"] = result.emcy
             summary["emcy_total"] = result.emcy_total
             summary["missed_start"] = result.missed_start

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Final
@@ -103,10 +103,16 @@ def on_one_grid(
 
 
 def summarize_run(
-    run: Path, rig: Rig, dead: dict[str, str], duration_s: float, window_s: float = WINDOW_S
+    run: Path,
+    rig: Rig,
+    dead: dict[str, str],
+    duration_s: float,
+    window_s: float = WINDOW_S,
+    progress: Callable[[int, int], object] | None = None,
 ) -> dict[str, Any]:
     """The summary of the run folder ``run`` (see the module docstring); ``window_s``: how
-    much of it is read at a time."""
+    much of it is read at a time; ``progress(done, windows)`` after each window of a run
+    read in windows."""
     nodes = run / "nodes"
     s = rig.scenario
     names = [f"motor-{i}" for i in range(1, s.n + 1)]
@@ -125,7 +131,7 @@ def summarize_run(
         motor_ends = [ends[name] for name in names]
         common = None if None in motor_ends or ends["leader"] is None else min(motor_ends)  # type: ignore[type-var]
         steps = round(common / s.dt) + 1 if common is not None else 0
-        metrics, latency = _windowed(nodes, names, rig, steps, per_window)
+        metrics, latency = _windowed(nodes, names, rig, steps, per_window, progress)
     out["metrics"] = metrics
     out["latency_s"] = latency
     out["nodes"] = {name: _stats(nodes, name) for name in ("leader", *names)}
@@ -251,7 +257,12 @@ class _Series:
 
 
 def _windowed(
-    nodes: Path, names: list[str], rig: Rig, steps: int, per_window: int
+    nodes: Path,
+    names: list[str],
+    rig: Rig,
+    steps: int,
+    per_window: int,
+    progress: Callable[[int, int], object] | None = None,
 ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """Metrics and latencies of a run read window by window (bounded memory); ``steps``: the
     common grid's length (0: a node left no samples, no metrics)."""
@@ -284,6 +295,8 @@ def _windowed(
         whole.add(t, theta, u)
         part.add(t, theta, u)
         windows.append(_window(k0, k1, s.dt, whole.J_so_far - before, lock, cfg))
+        if progress is not None:
+            progress(len(windows), -(-(last + 1) // per_window))
         for series in (leader, *motors):
             series.forget_before(float(t[-1]))
     return _metrics(whole.result(), lock.summary(), part.result().J, windows), latency

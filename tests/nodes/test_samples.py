@@ -231,7 +231,9 @@ def test_the_summary_of_a_run_read_in_windows_is_the_summary_of_it_read_whole(
 ) -> None:
     run, rig = _fake_run(tmp_path, rows=700)
     whole = summarize_run(run, rig, {}, 3.0)  # 3 s: read whole
-    windowed = summarize_run(run, rig, {}, 3.0, window_s=0.4)
+    calls: list[tuple[int, int]] = []
+    windowed = summarize_run(run, rig, {}, 3.0, 0.4, lambda k, n: calls.append((k, n)))
+    assert calls == [(k, 8) for k in range(1, 9)]  # progress after each window
     w, v = whole["metrics"], windowed["metrics"]
     assert w is not None and v is not None
     for key in ("J", "horizon_s"):
