@@ -139,13 +139,16 @@ def main() -> int:
         print(f"soak: the demo failed (exit {demo.returncode}); its log: {tmp / 'demo.log'}")
         return 1
     ran_h = max(disk[-1][0], 1.0) / 3600.0 if disk else math.nan
-    print(f"\nRSS per process (MB; slope after {args.settle:g} s, target <= 1 MB/h):")
-    print(f"{'process':<12} {'at settle':>10} {'at end':>8} {'MB/h':>8}")
+    print(
+        f"\nRSS per process (MB): at {args.settle:g} s, at the end, the change between them "
+        f"(target <= 10 MB), the slope after {args.settle:g} s (target <= 1 MB/h):"
+    )
+    print(f"{'process':<12} {'at settle':>10} {'at end':>8} {'change':>8} {'MB/h':>8}")
     for name, (ts, ms) in sorted(samples.items()):
         keep = [k for k, t in enumerate(ts) if t >= args.settle]
         first = ms[keep[0]] if keep else math.nan
         slope = slope_mb_per_h([ts[k] for k in keep], [ms[k] for k in keep])
-        print(f"{name:<12} {first:10.1f} {ms[-1]:8.1f} {slope:8.2f}")
+        print(f"{name:<12} {first:10.1f} {ms[-1]:8.1f} {ms[-1] - first:8.1f} {slope:8.2f}")
     final = disk_by_kind(run)
     print("\ndisk per hour by kind (target <= 300 MB/h in all):")
     for k in KINDS:
