@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 READINGS = ("stop", "wrap", "lead", "track")  # canflock.control.metrics.SYNC_READINGS
+CHUNK_S = 5.0  # bus time per chunk of the file
+SPLIT_EVERY = "0"  # one file: every --out FILE.rrd reader (demo, fault campaign) reads FILE
 
 
 def add_recorder_args(p: argparse.ArgumentParser, *, live: bool) -> None:
@@ -79,7 +81,8 @@ def _add_output_args(p: argparse.ArgumentParser, *, live: bool) -> None:
             type=Path,
             required=True,
             metavar="FILE.rrd",
-            help="the .rrd file to write (complete even when stopped by a signal)",
+            help="the .rrd file to write (complete even when stopped by a signal), or with "
+            "--split-every the name of its parts",
         )
         p.set_defaults(viewer=None)
     p.add_argument(
@@ -88,15 +91,46 @@ def _add_output_args(p: argparse.ArgumentParser, *, live: bool) -> None:
         metavar="S",
         help="stop after S seconds (default: at SIGINT or SIGTERM)",
     )
-    flush = 0.25 if live else 0.5  # a live view wants fresh data; a file, fewer chunks
+    flush = 0.25 if live else 0.5  # a live view wants fresh data
     p.add_argument(
         "--flush",
         dest="flush_s",
         type=float,
         default=flush,
         metavar="S",
-        help=f"send the buffered samples to rerun every S seconds (default {flush:g}; each "
-        "flush adds a chunk per entity, about 1 kB of the file)",
+        help=f"decode the buffered samples and send them to rerun every S seconds (default "
+        f"{flush:g}){': the viewer is this fresh' if live else ''}",
+    )
+    p.add_argument(
+        "--chunk",
+        dest="chunk_s",
+        type=float,
+        default=CHUNK_S,
+        metavar="S",
+        help=f"the file gets a chunk per entity every S seconds of bus time (default "
+        f"{CHUNK_S:g}; 0: one per flush). Each chunk carries about 0.7 kB of schema: 0.5 s "
+        "chunks make the file about 1.6 times as large. A recorder killed by SIGKILL loses "
+        "at most the last S s; SIGINT and SIGTERM lose nothing",
+    )
+    p.add_argument(
+        "--split-every",
+        dest="split_every",
+        default=SPLIT_EVERY,
+        metavar="SPEC",
+        help="write the recording in parts, one per period of bus time (the samples' own "
+        "time, not the wall clock): 1h, 10min, 90s; 0 (default): one file. --out DIR/NAME.rrd "
+        "then names the parts DIR/NAME-0000.rrd, NAME-0001.rrd, ...: each a complete "
+        "recording (its blueprint, static data and the recorder's statistics) that rerun and "
+        "canflock snapshot read alone; the folder (or the first part) reads as the whole run. "
+        "A restarted recorder numbers on after the parts already there; after a SIGKILL only "
+        "the newest part is cut short, and it reads up to its last whole message",
+    )
+    p.add_argument(
+        "--keep",
+        type=int,
+        metavar="N",
+        help="with --split-every: keep only the newest N parts of NAME on disk; when a part "
+        "begins, the oldest are deleted (counted in the statistics, logged). Default: all",
     )
     p.add_argument(
         "--matrix-range",
@@ -114,8 +148,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         description="Subscribe to canflock/<rig>/** (the bridge's output) and log angles, "
         "tracking and sync errors, control efforts, the matrix D, J and bus statistics to an "
         "rrd file on the bus_time timeline, with a blueprint. Sequence gaps, duplicates and "
-        "malformed payloads are counted (final counters: one JSON line on stdout). Stops on "
-        "SIGINT, SIGTERM or --duration and always leaves a complete file.",
+        "malformed payloads are counted (final counters, with each file's name, bytes and "
+        "bus time span: one JSON line on stdout). Stops on SIGINT, SIGTERM or --duration and "
+        "always leaves a complete file. For a long run, --split-every 1h writes a part per "
+        "hour and --keep N bounds them; memory stays flat either way (the file has no rerun "
+        "footer, whose chunk index would grow in memory until the file closes).",
     )
     add_recorder_args(p, live=False)
     p.set_defaults(func=_run)

@@ -26,18 +26,25 @@ clamped, so colours mean the same angle difference in every frame and every run.
 (blueprint) is sent from code; the viewer follows the newest data.
 
 Batching: a sample costs a header check and an append (on zenoh's callback thread, ~3 us);
-every ``flush_s`` the main loop decodes each key's batch at once and sends each entity's rows
-with ONE ``rr.send_columns``. Each flush adds one chunk per entity (about 1 kB of file
-overhead each), so ``canflock record`` flushes every 0.5 s and ``canflock view`` every 0.25 s.
+every ``flush_s`` the main loop decodes each key's batch at once and hands each entity's rows
+to the writer (``canflock.recording.writer``), which sends them to a viewer at once (ONE
+``rr.send_columns`` per entity) and to the file in chunks of ``chunk_s`` of bus time (each
+chunk of each entity costs about 0.7 kB of the file, so ``canflock record`` writes 5 s
+chunks), split into parts of ``split_s`` of bus time when asked (``--split-every``). The
+file of ``canflock record`` has no rerun footer (``write_footer=False``): its manifest of
+every chunk would grow in memory until the file closes. What the recorder itself keeps is
+bounded: the samples of one flush, the file's rows of one chunk, a counter set per key and
+the last LAG_WINDOW arrival lags.
 
 Sequence accounting, per key: the first sample sets the baseline (a recorder that joins late
 counts nothing); a forward jump of k > 1 is a gap of k - 1 missed samples (the samples are
 logged); the same seq again is a duplicate and an older seq an out-of-order sample (both
 dropped), unless its bus_time is newer than the last one, which is a publisher restart (the
 new numbering is taken). ``Recorder.stats()`` has the counters; they are logged when the
-recorder closes, which flushes what is buffered and closes the sinks (the .rrd gets its
-footer). ``run_recorder`` is the command-line entry: SIGINT and SIGTERM only set a flag, the
-main loop then finishes, so a stopped recorder always leaves a complete file.
+recorder closes, which flushes what is buffered and closes the sinks (the file gets them as
+its closing document, the last thing in it; so does every part as it ends, with the counters
+of that moment). ``run_recorder`` is the command-line entry: SIGINT and SIGTERM only set a
+flag, the main loop then finishes, so a stopped recorder always leaves a complete file.
 """
 
 from __future__ import annotations
@@ -70,20 +77,15 @@ from canflock.nodes.zsession import ZenohSetupError, open_session, rig_key
 from canflock.protocol import telemetry
 from canflock.protocol.sequence import SequenceTracker, Verdict
 from canflock.protocol.telemetry import HEADER, Kind
-from canflock.recording.layout import (
-    APPLICATION_ID,
-    TIMELINE,
-    blueprint,
-    bus_time_ns,
-    reading_names,
-)
+from canflock.recording.layout import blueprint, bus_time_ns, reading_names
+from canflock.recording.parts import format_period, parse_period, part_path
 from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
+from canflock.recording.writer import Rows, Writer, WriterError
 
 log = logging.getLogger(__name__)
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
 STOP_POLL_S = 0.05  # run() looks at its stop this often between flushes
 MAX_BUS_TIME_S = 9.2e9  # |bus_time| beyond this (or NaN/inf) does not fit datetime64[ns]
-Emit = Callable[[np.ndarray, np.ndarray], None]  # (bus_time ns, values) -> send_columns
 
 
 class RecorderSetupError(Exception):
@@ -137,12 +139,28 @@ class KeyStats:
 
 
 @dataclass(frozen=True)
+class _Series:
+    """One entity fed by a key: the columns of its payload it takes (None: all), as scalars
+    or (image) as the frames of a depth image."""
+
+    entity: str
+    column: int | slice | None = None
+    image: bool = False
+
+    def rows(self, t_ns: np.ndarray, values: np.ndarray) -> Rows:
+        if self.image:
+            return Rows(self.entity, t_ns, values, image=True)
+        v = values if self.column is None else values[:, self.column]
+        return Rows(self.entity, t_ns, v.reshape(len(v), -1))
+
+
+@dataclass(frozen=True)
 class _Route:
     """Where the samples of one key go: the kind and shape they must have, and the emitters."""
 
     kind: Kind
     shape: tuple[int, ...]
-    emit: tuple[Emit, ...]
+    emit: tuple[_Series, ...]
     header: tuple[int, int, int, int] = field(init=False)  # (version, kind, rows, cols)
     size: int = field(init=False)  # bytes of such a sample
 
@@ -168,11 +186,13 @@ class Recorder:
 
     rig: the rig name; n: followers; reading_names: names of the m sync errors of sync/errors
     (``reading_names(reading, n)``); session: an open zenoh session to subscribe with (None: feed
-    samples with ``ingest``, as tests do); out: the .rrd file to write (None: none); viewer:
-    None, ``"spawn"`` (start a viewer bound to 127.0.0.1) or a URL
-    ``rerun+http://127.0.0.1:9876/proxy`` of a running one; flush_s: how often buffered rows
-    are sent; matrix_range_rad: the fixed colour range of D; write_footer: give the .rrd its
-    footer (a manifest of every chunk, held in memory until close).
+    samples with ``ingest``, as tests do); out: the .rrd file to write, or with split_s the name
+    of its parts (None: none); viewer: None, ``"spawn"`` (start a viewer bound to 127.0.0.1) or a
+    URL ``rerun+http://127.0.0.1:9876/proxy`` of a running one; flush_s: how often buffered rows
+    are sent; matrix_range_rad: the fixed colour range of D; split_s, keep, chunk_s,
+    write_footer: how the file is written (``canflock.recording.writer``: parts of split_s
+    seconds of bus time, the newest keep of them, chunks of chunk_s; rerun's footer, whose
+    manifest grows in memory until the file closes).
 
     Use as a context manager, or call ``close()``: it flushes, logs the final counters and
     closes the sinks. ``run(stop)`` flushes every flush_s until ``stop`` is set.
@@ -191,6 +211,9 @@ class Recorder:
         matrix_range_rad: float = 0.5,
         write_footer: bool = True,
         recording_id: str | None = None,
+        split_s: float = 0.0,
+        keep: int | None = None,
+        chunk_s: float = 0.0,
     ) -> None:
         if n < 1:
             raise RecorderSetupError(f"a rig needs at least one follower (got n = {n})")
@@ -198,6 +221,10 @@ class Recorder:
             raise RecorderSetupError("flush_s and matrix_range_rad must be positive")
         if out is None and viewer is None:
             raise RecorderSetupError("nothing to record to: give an output file or a viewer")
+        if not split_s >= 0 or not chunk_s >= 0 or (keep is not None and keep < 1):
+            raise RecorderSetupError("split_s and chunk_s must be >= 0, keep >= 1")
+        if keep is not None and not split_s > 0:
+            raise RecorderSetupError("keep: only with parts (a split period)")
         try:
             self.prefix = rig_key(rig) + "/"
         except ZenohSetupError as exc:
@@ -217,38 +244,38 @@ class Recorder:
         self._latest = -math.inf
         self._closed = False
         self._subscriber: Any = None
-        self.rec = rr.RecordingStream(
-            APPLICATION_ID, recording_id=recording_id or f"{rig}-{uuid.uuid4().hex[:12]}"
-        )
-        self._open_sinks(out, viewer, write_footer)
         self._routes = self._make_routes()
-        self._log_static()
-        if session is not None:
-            self._subscriber = session.declare_subscriber(self.prefix + "**", self._on_sample)
-
-    # -- sinks and static data ------------------------------------------------------------
-
-    def _open_sinks(self, out: Path | None, viewer: str | None, write_footer: bool) -> None:
-        sinks: list[Any] = []
         if out is not None:
-            check_writable(out)
-            sinks.append(rr.FileSink(str(out), write_footer=write_footer))
+            check_writable(part_path(out, 0) if split_s > 0 else out)
         with viewer_errors():
             if viewer == "spawn":
                 self.viewer_process, self.viewer_url = spawn_viewer()
             elif viewer is not None:
                 self.viewer_url = check_viewer_url(viewer)
-        if self.viewer_url is not None:
-            sinks.append(rr.GrpcSink(self.viewer_url))
         try:
-            self.rec.set_sinks(*sinks)
-        except (RuntimeError, ValueError) as exc:
-            raise RecorderSetupError(f"cannot open the rerun sinks: {exc}") from None
-        self.rec.send_recording_name(f"canflock rig {self.rig}")
-        self.rec.send_blueprint(blueprint(self.matrix_range_rad), make_active=True)
+            self.writer = Writer(
+                recording_id or f"{rig}-{uuid.uuid4().hex[:12]}",
+                self._setup,
+                lambda: stats_markdown(self.stats()),
+                out,
+                self.viewer_url,
+                split_s=split_s,
+                keep=keep,
+                chunk_s=chunk_s,
+                write_footer=write_footer,
+            )
+        except WriterError as exc:
+            raise RecorderSetupError(str(exc)) from None
+        if session is not None:
+            self._subscriber = session.declare_subscriber(self.prefix + "**", self._on_sample)
 
-    def _log_static(self) -> None:
-        log = self.rec.log
+    # -- static data ----------------------------------------------------------------------
+
+    def _setup(self, rec: rr.RecordingStream) -> None:
+        """A new stream's (the viewer's, a file's, a part's) name, blueprint and static data."""
+        rec.send_recording_name(f"canflock rig {self.rig}")
+        rec.send_blueprint(blueprint(self.matrix_range_rad), make_active=True)
+        log = rec.log
         n = self.n
         log("angles/theta_0", rr.SeriesLines(names="theta_0 (leader)"), static=True)
         for i in range(1, n + 1):
@@ -273,19 +300,18 @@ class Recorder:
     def _make_routes(self) -> dict[str, _Route]:
         """Every key of ``telemetry.SCHEMA`` with the shape it must have and its entities."""
         n, m = self.n, len(self.names)
-        sc = self._scalars
         by = telemetry.BY_KIND
         ages = len(by[Kind.BUS].columns)
-        emit: dict[Kind, tuple[Emit, ...]] = {
-            Kind.LEADER: (sc("angles/theta_0", by[Kind.LEADER].column("theta")),),
-            Kind.TRACKING: (sc("tracking/e"),),
-            Kind.SYNC: (sc("sync/E"),),
-            Kind.GRAPH: (sc("graph/E"),),
-            Kind.MATRIX: (self._matrix,),
-            Kind.COST: (sc("cost/J", by[Kind.COST].column("J")),),
+        emit: dict[Kind, tuple[_Series, ...]] = {
+            Kind.LEADER: (_Series("angles/theta_0", by[Kind.LEADER].column("theta")),),
+            Kind.TRACKING: (_Series("tracking/e"),),
+            Kind.SYNC: (_Series("sync/E"),),
+            Kind.GRAPH: (_Series("graph/E"),),
+            Kind.MATRIX: (_Series("matrix/D", image=True),),
+            Kind.COST: (_Series("cost/J", by[Kind.COST].column("J")),),
             Kind.BUS: (
-                sc("bus/load", by[Kind.BUS].column("load")),
-                sc("bus/reference_age", slice(ages, ages + n)),
+                _Series("bus/load", by[Kind.BUS].column("load")),
+                _Series("bus/reference_age", slice(ages, ages + n)),
             ),
         }
         motor = by[Kind.MOTOR]
@@ -297,30 +323,11 @@ class Recorder:
                 continue
             for i, key in enumerate(channel.keys(n), start=1):
                 follower = (
-                    sc(f"angles/theta_{i}", motor.column("theta")),
-                    sc(f"effort/u_{i}", motor.column("u")),
+                    _Series(f"angles/theta_{i}", motor.column("theta")),
+                    _Series(f"effort/u_{i}", motor.column("u")),
                 )
                 out[key] = _Route(channel.kind, shape, follower)
         return out
-
-    def _scalars(self, entity: str, column: int | slice | None = None) -> Emit:
-        def emit(t_ns: np.ndarray, values: np.ndarray) -> None:
-            v = values if column is None else values[:, column]
-            self.rec.send_columns(
-                entity,
-                indexes=[rr.TimeColumn(TIMELINE, timestamp=t_ns)],
-                columns=rr.Scalars.columns(scalars=np.ascontiguousarray(v)),
-            )
-
-        return emit
-
-    def _matrix(self, t_ns: np.ndarray, values: np.ndarray) -> None:
-        frames = np.ascontiguousarray(values.reshape(len(values), -1), dtype="<f8")
-        self.rec.send_columns(
-            "matrix/D",
-            indexes=[rr.TimeColumn(TIMELINE, timestamp=t_ns)],
-            columns=rr.DepthImage.columns(buffer=frames.view(np.uint8)),
-        )
 
     # -- samples ----------------------------------------------------------------------------
 
@@ -387,31 +394,35 @@ class Recorder:
             return True
 
     def flush(self) -> int:
-        """Send every buffered row (one send_columns per entity); the number of samples sent."""
+        """Send every buffered row (one send_columns per entity to the viewer; to the file, as
+        the writer holds and splits them); the number of samples sent."""
         with self._lock:
             pending, self._pending = self._pending, {}
             latest = self._latest
+        batch: list[Rows] = []
         rows = 0
         for sub, (times, datas) in pending.items():
             route = self._routes[sub]
             body = b"".join([d[HEADER.size :] for d in datas])
             values = np.frombuffer(body, dtype="<f8").reshape(len(datas), *route.shape)
-            t_ns = bus_time_ns(np.array(times))
-            for emit in route.emit:
-                emit(t_ns, values)
+            t_ns = bus_time_ns(np.array(times)).astype(np.int64)
+            batch.extend(series.rows(t_ns, values) for series in route.emit)
             rows += len(datas)
         if rows:
             s = self.stats()
             counts = np.array([[float(s[k]) for k in COUNTERS]])
-            self.rec.send_columns(
-                "recorder/counters",
-                indexes=[rr.TimeColumn(TIMELINE, timestamp=bus_time_ns(np.array([latest])))],
-                columns=rr.Scalars.columns(scalars=counts),
-            )
+            t = bus_time_ns(np.array([latest])).astype(np.int64)
+            batch.append(Rows("recorder/counters", t, counts))
+            self.writer.send(batch)
         with self._lock:
             self._totals.rows_sent += rows
             self._totals.flushes += 1
         return rows
+
+    def sync(self) -> None:
+        """Block until every row sent so far is in the file (held rows written) and on its way
+        to the viewer: what a test does before it kills the process."""
+        self.writer.sync()
 
     def stats(self) -> dict[str, Any]:
         """Counters: totals over every key, the arrival lag behind bus_time, and per key."""
@@ -448,6 +459,9 @@ class Recorder:
             else None
         )
         out["keys"] = keys
+        writer = getattr(self, "writer", None)  # stats() of a recorder still being built
+        out["parts"] = writer.info() if writer is not None else []
+        out["parts_deleted"] = writer.deleted if writer is not None else 0
         return out
 
     # -- running and closing ----------------------------------------------------------------
@@ -476,7 +490,8 @@ class Recorder:
         return stats
 
     def close(self) -> dict[str, Any]:
-        """Stop receiving, flush, log the final counters, close the sinks; the final stats."""
+        """Stop receiving, flush, close the file (the final counters last in it) and the
+        viewer's stream; the final stats."""
         with self._lock:  # from here on no sample is taken: all that was is in the file
             was, self._closed = self._closed, True
         if was:
@@ -484,16 +499,11 @@ class Recorder:
         if self._subscriber is not None:
             with contextlib.suppress(Exception):
                 self._subscriber.undeclare()
-        self.flush()
-        stats = self.stats()
-        self.rec.log(
-            "recorder/stats",
-            rr.TextDocument(stats_markdown(stats), media_type=rr.MediaType.MARKDOWN),
-            static=True,
-        )
-        self.rec.flush(timeout_sec=30.0)
-        self.rec.disconnect()
-        return stats
+        try:
+            self.flush()
+        finally:
+            self.writer.close()
+        return self.stats()
 
     def __enter__(self) -> Recorder:
         return self
@@ -539,12 +549,23 @@ def stats_markdown(stats: dict[str, Any]) -> str:
         for k, v in stats["keys"].items()
     )
     totals = ", ".join(f"{k} {stats[k]}" for k in ("received", "logged", *COUNTERS))
+    parts = "\n".join(
+        f"| {p['name']} | {p['rows']} | {p['bytes']} | {_span(p)} |" for p in stats["parts"]
+    )
+    deleted = f", {stats['parts_deleted']} older deleted" if stats["parts_deleted"] else ""
     return (
         f"# Recorder\n\n{totals}\n\n"
         "| key | received | logged | gaps | missed | duplicates | out of order | malformed |\n"
         f"|---|---|---|---|---|---|---|---|\n{rows}\n\n"
+        f"Files ({len(stats['parts'])}{deleted}; this one still open, its bytes so far):\n\n"
+        f"| file | rows | bytes | bus time |\n|---|---|---|---|\n{parts}\n\n"
         f"```json\n{json.dumps(stats, indent=1)}\n```\n"
     )
+
+
+def _span(part: dict[str, Any]) -> str:
+    a, b = part["first_bus_time"], part["last_bus_time"]
+    return "-" if a is None else f"{a:.3f} .. {b:.3f} s ({b - a:.1f} s)"
 
 
 # -- setup helpers ----------------------------------------------------------------------------
@@ -640,8 +661,18 @@ def _check_args(args: argparse.Namespace) -> None:
         if value is not None and not value > 0:
             option = "--" + {"flush_s": "flush"}.get(name, name).replace("_", "-")
             raise RecorderSetupError(f"{option}: must be positive (got {value})")
+    split_s = split_period(args)
+    if args.chunk_s is not None and not args.chunk_s >= 0:
+        raise RecorderSetupError(f"--chunk: must be >= 0 (got {args.chunk_s})")
+    if args.keep is not None and (args.keep < 1 or not split_s > 0):
+        raise RecorderSetupError(
+            f"--keep: at least 1 part (got {args.keep})" if args.keep < 1
+            else "--keep: only with --split-every (parts to keep)"
+        )  # fmt: skip
+    if (args.split_every != "0" or args.keep is not None) and args.out is None:
+        raise RecorderSetupError("--split-every and --keep: only with --out")
     if args.out is not None:
-        check_writable(args.out)
+        check_writable(part_path(args.out, 0) if split_s > 0 else args.out)
     with viewer_errors():
         if args.viewer == "spawn":
             check_display()
@@ -653,13 +684,23 @@ def _check_args(args: argparse.Namespace) -> None:
         raise RecorderSetupError(str(exc)) from None
 
 
+def split_period(args: argparse.Namespace) -> float:
+    """--split-every in seconds (0: one file); RecorderSetupError if it is no period."""
+    try:
+        return parse_period(args.split_every)
+    except ValueError as exc:
+        raise RecorderSetupError(f"--split-every {exc}") from None
+
+
 def run_recorder(args: argparse.Namespace) -> int:
     """``canflock record`` / ``canflock view``: record until SIGINT, SIGTERM or --duration.
 
     Arguments (``canflock.cli.record.add_recorder_args``): rig, followers, reading,
     scenario, connect, zenoh_config, connect_timeout, out, viewer, duration, flush_s,
-    matrix_range. Prints the final stats as one JSON line on stdout. Exit codes: 0 done,
-    1 failed while running, 2 setup (zenoh unreachable, output not writable, bad arguments).
+    chunk_s, split_every, keep, matrix_range. The file has no rerun footer (see
+    ``canflock.recording.writer``: the footer's manifest grows in memory until it closes).
+    Prints the final stats as one JSON line on stdout. Exit codes: 0 done, 1 failed while
+    running, 2 setup (zenoh unreachable, output not writable, bad arguments).
     """
     try:
         _check_args(args)
@@ -701,10 +742,19 @@ def _recorder(args: argparse.Namespace, session: Any, shape: tuple[int, str] | N
         args.viewer,
         flush_s=args.flush_s,
         matrix_range_rad=args.matrix_range,
+        write_footer=False,
+        split_s=split_period(args),
+        keep=args.keep,
+        chunk_s=args.chunk_s,
     )
-    where = " and ".join(
-        x for x in (str(args.out) if args.out else "", recorder.viewer_url or "") if x
+    split = recorder.writer.split_s
+    out = args.out and (
+        f"{args.out} in parts of {format_period(split)} of bus time"
+        + (f" (the newest {args.keep} kept)" if args.keep else "")
+        if split
+        else str(args.out)
     )
+    where = " and ".join(x for x in (out or "", recorder.viewer_url or "") if x)
     log.info("recording %s** (%d followers, reading %s) to %s", recorder.prefix, n, reading, where)
     return recorder
 

@@ -20,6 +20,9 @@ if TYPE_CHECKING:
 
 APPLICATION_ID = "canflock"
 TIMELINE = "bus_time"
+#: the recorder's statistics (markdown), logged static as it closes a file or part: the last
+#: thing in a file it closed, so a file without it was cut short
+CLOSING = "/recorder/stats"
 
 PanelKind = Literal["series", "matrix", "text"]
 
@@ -92,10 +95,22 @@ def rows(column: int) -> list[list[Panel]]:
     return [out[r] for r in sorted(out)]
 
 
-def blueprint(matrix_range_rad: float) -> rrb.Blueprint:
+def blueprint(matrix_range_rad: float, window_ns: tuple[int, int] | None = None) -> rrb.Blueprint:
     """The rerun viewer's layout of ``PANELS``: time series on the left, D, J, the bus and the
-    recorder's counters on the right, following the newest data on ``TIMELINE``."""
+    recorder's counters on the right, following the newest data on ``TIMELINE``.
+
+    ``window_ns`` (first, last bus time in ns; a snapshot's): every time series shows exactly
+    that span, paused at its end. Without it the viewer's own default applies, which for a
+    timestamp timeline with more than 60 s of data is the cursor +-30 s: following the newest
+    data, the last 30 s and an empty 30 s after them.
+    """
+    import rerun as rr
     import rerun.blueprint as rrb
+
+    axis = None
+    if window_ns is not None:
+        start, end = (rrb.TimeRangeBoundary.absolute(nanos=int(x)) for x in window_ns)
+        axis = rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end), zoom_lock=True)
 
     def view(p: Panel) -> rrb.View:
         name = title(p, matrix_range_rad)
@@ -103,7 +118,7 @@ def blueprint(matrix_range_rad: float) -> rrb.Blueprint:
             return rrb.Spatial2DView(origin=p.origin, name=name)
         if p.kind == "text":
             return rrb.TextDocumentView(origin=p.origin, name=name)
-        return rrb.TimeSeriesView(origin=p.origin, name=name)
+        return rrb.TimeSeriesView(origin=p.origin, name=name, axis_x=axis)
 
     def row(panels: list[Panel]) -> rrb.View | rrb.Container:
         if len(panels) == 1:
@@ -118,7 +133,11 @@ def blueprint(matrix_range_rad: float) -> rrb.Blueprint:
     ]
     return rrb.Blueprint(
         rrb.Horizontal(*columns, column_shares=list(COLUMN_SHARES)),
-        rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
+        rrb.TimePanel(
+            timeline=TIMELINE,
+            play_state="following" if window_ns is None else "paused",
+            state="collapsed",
+        ),
         collapse_panels=True,
     )
 

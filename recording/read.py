@@ -20,6 +20,15 @@ has no footer. What rerun 0.41 does with one, as seen here:
   endian) and reads a copy of the whole messages before the cut; ``Recording.dropped_bytes``
   says how much was left out.
 
+Complete: a file with rerun's footer, or one the recorder closed (it ends with the recorder's
+closing document, ``layout.CLOSING``: the recorder writes no footer, see
+``canflock.recording.writer``). A file without either was cut short.
+
+A recording split into parts (``canflock.recording.parts``) reads as one: ``read`` of a folder
+or of a list of parts (``read_parts``) merges every entity's rows across the parts in bus time
+order; the static data are the newest part's (the recorder's statistics of the last part hold
+the whole run's). Each part also reads alone.
+
 Anything else (no such file, not an .rrd, no recording in it) is a ``RecordingError``.
 ``read_rrd`` is the raw form the tests compare values with: entity -> column -> Python values.
 """
@@ -31,8 +40,8 @@ import math
 import struct
 import tempfile
 import warnings
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +49,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from canflock.recording.layout import TIMELINE
+from canflock.recording import parts as parts_mod
+from canflock.recording.layout import CLOSING, TIMELINE
 
 RRD_MAGIC = b"RRF2"
 FILE_HEADER_SIZE = 12  # magic, format version, encoding options
@@ -94,9 +104,11 @@ class Entity:
 class Recording:
     """What ``read`` found in one .rrd file.
 
-    complete: the file has its footer (False: cut short, e.g. by SIGKILL); dropped_bytes: the
-    bytes of a message cut in the middle that were not read (0 if the file ends on a whole
-    message)."""
+    complete: the file has its footer or the recorder's closing document (False: cut short,
+    e.g. by SIGKILL; of parts: every part complete); dropped_bytes: the bytes of a message cut
+    in the middle that were not read (0 if the file ends on a whole message); parts: the files
+    read, in order (one for a single file); window_ns: the bus time span to show (first,
+    last), None for the whole data (set by ``canflock.recording.overview``)."""
 
     path: Path
     application_id: str
@@ -105,6 +117,21 @@ class Recording:
     entities: dict[str, Entity]
     complete: bool = True
     dropped_bytes: int = 0
+    parts: tuple[Path, ...] = ()
+    window_ns: tuple[int, int] | None = None
+
+    @property
+    def label(self) -> str:
+        """The file's name, or of parts: ``demo-0000..0003.rrd (4 parts)``."""
+        if len(self.parts) <= 1:
+            return (self.parts[0] if self.parts else self.path).name
+        first, last = self.parts[0], self.parts[-1]
+        a, b = parts_mod.index_of(first), parts_mod.index_of(last)
+        if a is not None and b is not None:
+            name = f"{parts_mod.stem_of(first).stem}-{a:04d}..{b:04d}.rrd"
+        else:
+            name = f"{first.name} .. {last.name}"
+        return f"{name} ({len(self.parts)} parts)"
 
     def under(self, origin: str) -> list[Entity]:
         """The entities at or below ``origin`` (an entity path such as ``/angles``), by path."""
@@ -119,10 +146,22 @@ class Recording:
         firsts = [int(e.bus_time_ns[0]) for e in self.entities.values() if e.bus_time_ns.size]
         return min(firsts) if firsts else None
 
+    @property
+    def last_ns(self) -> int | None:
+        """The bus time of the last row of any entity (ns), None if there is none."""
+        lasts = [int(e.bus_time_ns[-1]) for e in self.entities.values() if e.bus_time_ns.size]
+        return max(lasts) if lasts else None
 
-def read(path: Path) -> Recording:
-    """The recording in ``path`` as numpy arrays (see the module docstring)."""
-    with _open_reader(Path(path)) as (reader, entry, complete, dropped):
+
+def read(path: Path | Sequence[Path]) -> Recording:
+    """The recording in ``path`` as numpy arrays (see the module docstring): one .rrd file, a
+    folder holding one recording (a file or its parts), or a list of parts."""
+    if not isinstance(path, str | Path):
+        return read_parts(path)
+    path = Path(path)
+    if path.is_dir():
+        return read_parts(files_in(path), path)
+    with _open_reader(path) as (reader, entry, has_footer, dropped):
         static: dict[str, dict[str, Any]] = {}
         rows: dict[str, list[_Rows]] = {}
         for entity, is_static, rb in _chunks(reader, entry, path):
@@ -130,6 +169,56 @@ def read(path: Path) -> Recording:
                 static.setdefault(entity, {}).update(_statics(rb))
             elif TIMELINE in rb.schema.names:
                 rows.setdefault(entity, []).append(_temporal(rb))
+    return _recording(path, entry, static, rows, _complete(has_footer, dropped, static), dropped)
+
+
+def read_parts(paths: Sequence[Path], path: Path | None = None) -> Recording:
+    """The parts of one recording (in order) read as one: each entity's rows of every part,
+    merged in bus time order; the static data of the newest part that has them. ``path``
+    names the whole (default: the first part)."""
+    if not paths:
+        raise RecordingError(f"{path}: no parts to read")
+    recs = [read(Path(p)) for p in paths]
+    if len(recs) == 1 and path is None:
+        return recs[0]
+    merged = {}
+    for name in sorted({p for r in recs for p in r.entities}):
+        merged[name] = _merge([r.entities[name] for r in recs if name in r.entities])
+    last = recs[-1]
+    return replace(
+        last,
+        path=Path(path) if path is not None else recs[0].path,
+        entities=merged,
+        complete=all(r.complete for r in recs),
+        dropped_bytes=sum(r.dropped_bytes for r in recs),
+        parts=tuple(p for r in recs for p in r.parts),
+        name=next((r.name for r in reversed(recs) if r.name), None),
+    )
+
+
+def files_in(path: Path) -> list[Path]:
+    """The files of the one recording in a folder (``parts.in_folder``); RecordingError."""
+    try:
+        return parts_mod.in_folder(path)
+    except parts_mod.PartsError as exc:
+        raise RecordingError(str(exc)) from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read {path}: {exc.strerror or exc}") from None
+
+
+def _complete(has_footer: bool, dropped: int, static: dict[str, dict[str, Any]]) -> bool:
+    """Footer, or the recorder's closing document (and nothing cut off)."""
+    return not dropped and (has_footer or TEXT in static.get(CLOSING, {}))
+
+
+def _recording(
+    path: Path,
+    entry: Any,
+    static: dict[str, dict[str, Any]],
+    rows: dict[str, list[_Rows]],
+    complete: bool,
+    dropped: int,
+) -> Recording:
     entities = {
         p: _entity(p, rows.get(p, []), static.get(p, {}))
         for p in sorted(set(rows) | set(static))
@@ -137,38 +226,88 @@ def read(path: Path) -> Recording:
     }
     name = static.get(PROPERTIES, {}).get(NAME)
     return Recording(
-        Path(path),
+        path,
         entry.application_id,
         entry.recording_id,
         str(name[0]) if name else None,
         entities,
         complete,
         dropped,
+        (path,),
     )
 
 
-def read_rrd(path: Path, *, complete: bool = True) -> dict[str, dict[str, list[Any]]]:
+def _merge(es: list[Entity]) -> Entity:
+    """One entity's rows of several parts, in bus time order; the newest static data."""
+    if len(es) == 1:
+        return es[0]
+    t = np.concatenate([e.bus_time_ns for e in es])
+    order = np.argsort(t, kind="stable")
+    scalars = frames = None
+    with_scalars = [e.scalars for e in es if e.scalars is not None]
+    if with_scalars:
+        m = max(x.shape[1] for x in with_scalars)
+        scalars = np.concatenate([_pad(e.scalars, e.bus_time_ns.size, m) for e in es])[order]
+    with_frames = [e.frames for e in es if e.frames is not None]
+    if with_frames:
+        shape = with_frames[-1].shape[1:]
+        frames = np.concatenate(
+            [
+                e.frames if e.frames is not None and e.frames.shape[1:] == shape
+                else np.full((e.bus_time_ns.size, *shape), np.nan)
+                for e in es
+            ]
+        )[order]  # fmt: skip
+    newest = es[-1]
+    return Entity(
+        newest.path,
+        t[order],
+        scalars,
+        frames,
+        next((e.names for e in reversed(es) if e.names), ()),
+        next((e.text for e in reversed(es) if e.text is not None), None),
+        next((e.depth_range for e in reversed(es) if e.depth_range is not None), None),
+    )
+
+
+def read_rrd(
+    path: Path | Sequence[Path], *, complete: bool = True
+) -> dict[str, dict[str, list[Any]]]:
     """Entity -> column -> values, as rerun's arrow columns hold them (``to_pylist``); temporal
-    rows sorted by bus_time (int ns), statics under ``"static:<column>"``. ``complete``:
-    RecordingError unless the file has its footer (a recorder that finished properly)."""
+    rows sorted by bus_time (int ns), statics under ``"static:<column>"`` (of a folder or a
+    list of parts: every part's rows, the statics of each part in order). ``complete``:
+    RecordingError unless each file has its footer or the recorder's closing document (a
+    recorder that finished properly)."""
+    if not isinstance(path, str | Path):
+        files = [Path(p) for p in path]
+    else:
+        files = files_in(Path(path)) if Path(path).is_dir() else [Path(path)]
     data: dict[str, dict[str, list[Any]]] = {}
-    with _open_reader(Path(path)) as (reader, entry, has_footer, _):
-        if complete and not has_footer:
-            raise RecordingError(f"{path}: the recording has no footer (cut short?)")
-        for entity, is_static, rb in _chunks(reader, entry, path):
-            d = data.setdefault(entity, {})
-            for name in rb.schema.names:
-                if name == ROW_ID:
-                    continue
-                col = rb.column(name)
-                values = col.cast(pa.int64()).to_pylist() if name == TIMELINE else col.to_pylist()
-                d.setdefault(f"static:{name}" if is_static else name, []).extend(values)
+    for file in files:
+        _read_raw(file, complete, data)
     for d in data.values():
         if TIMELINE in d:
             order = np.argsort(d[TIMELINE], kind="stable")
             for name in [c for c in d if not c.startswith("static:")]:
                 d[name] = [d[name][i] for i in order]
     return data
+
+
+def _read_raw(path: Path, complete: bool, data: dict[str, dict[str, list[Any]]]) -> None:
+    with _open_reader(path) as (reader, entry, has_footer, dropped):
+        statics: dict[str, dict[str, Any]] = {}
+        for entity, is_static, rb in _chunks(reader, entry, path):
+            d = data.setdefault(entity, {})
+            if is_static:
+                statics.setdefault(entity, {}).update(_statics(rb))
+            for name in rb.schema.names:
+                if name == ROW_ID:
+                    continue
+                col = rb.column(name)
+                values = col.cast(pa.int64()).to_pylist() if name == TIMELINE else col.to_pylist()
+                d.setdefault(f"static:{name}" if is_static else name, []).extend(values)
+    if complete and not _complete(has_footer, dropped, statics):
+        raise RecordingError(f"{path}: the recording was not closed (no footer, cut short?)")
 
 
 # -- opening the file ---------------------------------------------------------------------------
@@ -199,10 +338,10 @@ def _open_reader(path: Path) -> Iterator[tuple[Any, Any, bool, int]]:
                     raise RecordingError(f"{path}: unreadable recording: {again}") from None
         if entry is None:
             raise RecordingError(f"{path}: no recording in it (only a blueprint, or cut early)")
-        complete = not dropped and not any("no footer" in str(w.message) for w in caught)
-        if not complete and not dropped:  # rerun read past a torn message header itself
+        footer = not dropped and not any("no footer" in str(w.message) for w in caught)
+        if not footer and not dropped:  # rerun read past a torn message header itself
             dropped = size - (last_whole_message(path) or size)
-        yield reader, entry, complete, dropped
+        yield reader, entry, footer, dropped
 
 
 def _open(path: Path) -> tuple[Any, Any]:

@@ -158,20 +158,34 @@ def read_bus_log(path: Path) -> tuple[int, str | None]:
 
 
 def check_rrd(path: Path, complete: bool) -> str | None:
-    """None when the .rrd reads back (complete: ``rerun rrd verify``; else every message up to
-    the end decodes, as after a kill -9), else what is wrong."""
+    """None when the recording reads back, else what is wrong. Each of its files (one, or the
+    parts of ``--split-every``: ``canflock.recording.parts.find``) loads in rerun (``rerun rrd
+    verify`` without its footer check: the recorder writes no footer) and reads with
+    ``canflock.recording.read``. complete: the recorder closed every file; else (a recorder
+    killed, as by kill -9) every file but the newest, which reads up to its last whole
+    message."""
+    from canflock.recording import parts
+    from canflock.recording.read import RecordingError, read
     from canflock.recording.viewer import rerun_binary
 
-    if not path.exists():
+    files = parts.find(path)
+    if not files[0].exists():
         return f"no {path.name}"
     binary = rerun_binary()
     if binary is None:
         return "no rerun binary to check the recording"
-    cmd = [binary, "rrd", "verify", str(path)] if complete else [binary, "rrd", "stats", str(path)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
-    if done.returncode != 0:
-        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
-        return f"{path.name}: rerun rrd {cmd[2]} failed: {tail[0][:160]}"
+    for i, file in enumerate(files):
+        cmd = [binary, "rrd", "verify", "--check-footers", "false", str(file)]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+        if done.returncode != 0:
+            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
+            return f"{file.name}: rerun rrd verify failed: {tail[0][:160]}"
+        try:
+            rec = read(file)
+        except RecordingError as exc:
+            return str(exc)
+        if (complete or i < len(files) - 1) and not rec.complete:
+            return f"{file.name}: not closed by the recorder (cut short)"
     return None
 
 

@@ -34,7 +34,7 @@ from canflock.protocol import telemetry
 from canflock.protocol.telemetry import Kind
 from canflock.recording import layout
 from canflock.recording import viewer as rr_viewer
-from canflock.recording.read import read_rrd
+from canflock.recording.read import read, read_rrd
 
 RERUN = Path(sys.executable).with_name("rerun")
 T0 = 1_800_000_000.0  # bus time of tick 0 (epoch s)
@@ -214,11 +214,20 @@ def final_stats(data: dict[str, dict[str, list[Any]]]) -> dict[str, Any]:
     return json.loads(match.group(1))
 
 
+def without_parts(stats: dict[str, Any]) -> dict[str, Any]:
+    """The stats but the files' (the closing document in a file cannot hold its own size)."""
+    return {k: v for k, v in stats.items() if k != "parts"}
+
+
 def verify(path: Path) -> None:
+    """rerun loads it all (the recorder writes no footer: rerun's check of one is off) and
+    the recorder closed it (its closing document is in it)."""
     done = subprocess.run(
-        [str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, check=False
-    )
+        [str(RERUN), "rrd", "verify", "--check-footers", "false", str(path)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+    assert read(path).complete
 
 
 # -- a recorder stopped by a signal --------------------------------------------------------------
@@ -245,7 +254,9 @@ def test_stopped_recorder_leaves_a_complete_rrd_with_the_values(
     # late join: consistent data, no bogus gaps, nothing malformed
     assert stats["gaps"] == stats["missed"] == stats["duplicates"] == stats["out_of_order"] == 0
     assert stats["malformed"] == stats["mismatched"] == stats["unknown_key"] == 0
-    assert final_stats(data) == stats
+    assert without_parts(final_stats(data)) == without_parts(stats)
+    assert [p["name"] for p in stats["parts"]] == ["run.rrd"] and stats["parts"][0]["complete"]
+    assert stats["parts"][0]["bytes"] == out.stat().st_size
 
     for entity, key, column in [
         ("/angles/theta_0", "leader/state", 0),

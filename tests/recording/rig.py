@@ -89,7 +89,7 @@ def record(
         r.close()
     else:
         r.flush()
-        r.rec.flush(timeout_sec=30.0)
+        r.sync()
     return r
 
 

@@ -101,15 +101,27 @@ def test_read_rrd_has_the_same_values_as_rerun_columns(full: Path) -> None:
     np.testing.assert_array_equal(D.reshape(5, 5), frames[-1])
 
 
-def test_a_recording_without_footer_reads_all_the_same(tmp_path: Path) -> None:
+def test_a_recording_without_footer_is_complete_by_its_closing_document(tmp_path: Path) -> None:
+    """The recorder writes no footer: a file it closed ends with its statistics (complete),
+    one it has not closed (yet, or ever: killed) reads as far as it goes (not complete)."""
     path = tmp_path / "nofooter.rrd"
     rig.record(path, 50, write_footer=False)
     rec = read(path)
-    assert not rec.complete and rec.dropped_bytes == 0
+    assert rec.complete and rec.dropped_bytes == 0
     assert_rig_values(rec, 50)
-    with pytest.raises(RecordingError, match="no footer"):
-        read_rrd(path)  # the tests' reader insists on a finished recording by default
-    assert len(read_rrd(path, complete=False)["/angles/theta_0"]["bus_time"]) == 50
+    assert rec.entities[layout.CLOSING].text
+    assert len(read_rrd(path)["/angles/theta_0"]["bus_time"]) == 50
+    still_open = tmp_path / "open.rrd"
+    r = rig.record(still_open, 30, write_footer=False, close=False)
+    try:
+        rec = read(still_open)
+        assert not rec.complete and rec.dropped_bytes == 0
+        assert_rig_values(rec, 30)
+        with pytest.raises(RecordingError, match="not closed"):
+            read_rrd(still_open)  # the tests' reader insists on a finished recording by default
+        assert len(read_rrd(still_open, complete=False)["/angles/theta_0"]["bus_time"]) == 30
+    finally:
+        r.close()
 
 
 def message_ends(path: Path) -> list[int]:
@@ -144,7 +156,7 @@ def test_a_recording_cut_inside_a_message_reads_up_to_the_cut(full: Path, tmp_pa
             np.testing.assert_array_equal(e.bus_time_ns, full_e.bus_time_ns[:k])
             if e.scalars is not None and full_e.scalars is not None:
                 np.testing.assert_array_equal(e.scalars, full_e.scalars[:k])
-        with pytest.raises(RecordingError, match="no footer"):
+        with pytest.raises(RecordingError, match="not closed"):
             read_rrd(cut)
 
 
@@ -200,6 +212,10 @@ def test_a_corrupt_message_makes_the_recording_unreadable(full: Path, tmp_path: 
         read(path)
 
 
-def test_a_folder_is_no_recording(tmp_path: Path) -> None:
-    with pytest.raises(RecordingError, match="is a folder"):
+def test_a_folder_without_a_recording_is_one_recording_error(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"no recording \(.rrd\) in the folder"):
+        read(tmp_path)
+    (tmp_path / "a.rrd").write_bytes(b"")
+    (tmp_path / "b-0000.rrd").write_bytes(b"")
+    with pytest.raises(RecordingError, match="2 recordings in the folder"):
         read(tmp_path)
