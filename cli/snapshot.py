@@ -19,18 +19,25 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "snapshot",
         help="render an .rrd file to a PNG (headless rerun viewer, or matplotlib without "
         "a Vulkan adapter)",
-        description="Save a PNG of an .rrd file laid out like the rig's rerun view: a "
-        "screenshot of the newest data by a headless rerun viewer (listening on 127.0.0.1 "
-        "only, with the recording's blueprint) where a Vulkan adapter exists, else the same "
-        "panels drawn with matplotlib from the recording's own data. Says which one made it.",
+        description="Save a PNG of a recording laid out like the rig's rerun view: a "
+        "screenshot by a headless rerun viewer (listening on 127.0.0.1 only, with the "
+        "recording's blueprint) where a Vulkan adapter exists, else the same panels drawn with "
+        "matplotlib from the recording's own data. Says which one made it. The time axes span "
+        "the whole run, or with --last S its last S seconds, and nothing more. A recording "
+        "split with canflock record --split-every is given as its folder, its first part "
+        "(NAME-0000.rrd) or the --out name (NAME.rrd): all its parts make one picture.",
     )
     add_snapshot_args(p)
     p.set_defaults(func=run_snapshot)
 
 
 def add_snapshot_args(p: argparse.ArgumentParser) -> None:
-    """Positional rrd and png, --window-size, --timeout, --renderer."""
-    p.add_argument("rrd", type=Path, help="the recording (.rrd)")
+    """Positional rrd and png, --window-size, --timeout, --renderer, --last."""
+    p.add_argument(
+        "rrd",
+        type=Path,
+        help="the recording: an .rrd file, or a split one (its folder, first part or --out name)",
+    )
     p.add_argument("png", type=Path, help="the PNG to write")
     p.add_argument(
         "--window-size",
@@ -44,6 +51,13 @@ def add_snapshot_args(p: argparse.ArgumentParser) -> None:
         default=60.0,
         metavar="S",
         help="the viewer gives up after S s (default 60)",
+    )
+    p.add_argument(
+        "--last",
+        dest="last_s",
+        type=float,
+        metavar="S",
+        help="show only the last S seconds of bus time (default: the whole run)",
     )
     p.add_argument(
         "--renderer",
@@ -72,7 +86,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         print(f"canflock: {problem}", file=sys.stderr)
         return 2
     try:
-        shot = take_snapshot(rrd, png, args.window_size, args.timeout, args.renderer)
+        shot = take_snapshot(rrd, png, args.window_size, args.timeout, args.renderer, args.last_s)
     except SnapshotError as exc:
         print(f"canflock snapshot: {exc}", file=sys.stderr)
         return 1
@@ -86,27 +100,25 @@ def run_snapshot(args: argparse.Namespace) -> int:
 def _problem(args: argparse.Namespace) -> str | None:
     """What is wrong with the arguments (one phrase), None if nothing."""
     rrd, png = args.rrd, args.png
-    if rrd.is_dir():
-        return f"{rrd}: is a folder, not a recording (.rrd)"
-    if not rrd.is_file():
-        return f"no such recording: {rrd}"
     if not SIZE.match(args.window_size):
         return f"--window-size {args.window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720"
     if not args.timeout > 0:
         return f"--timeout: must be positive (got {args.timeout})"
+    if args.last_s is not None and not args.last_s > 0:
+        return f"--last: must be positive (got {args.last_s})"
     if png.is_dir():
         return f"cannot write {png}: it is a folder"
     if not png.parent.is_dir():
         return f"cannot write {png}: no folder {png.parent}"
     try:
-        from canflock.recording.read import RecordingError, check_header
+        from canflock.recording.snapshot import recording_files
     except ModuleNotFoundError as exc:
         from canflock.cli.extras import message
 
         return message("snapshot", _extra(exc))
     try:
-        check_header(rrd)
-    except RecordingError as exc:
+        recording_files(rrd)
+    except SnapshotError as exc:
         return str(exc)
     return None
 

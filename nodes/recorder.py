@@ -263,6 +263,7 @@ class Recorder:
                 keep=keep,
                 chunk_s=chunk_s,
                 write_footer=write_footer,
+                continues=recording_id is None,
             )
         except WriterError as exc:
             raise RecorderSetupError(str(exc)) from None

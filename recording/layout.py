@@ -10,6 +10,7 @@ rerun viewer's layout; ``canflock.recording.plot`` draws the same panels with ma
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -95,21 +96,29 @@ def rows(column: int) -> list[list[Panel]]:
     return [out[r] for r in sorted(out)]
 
 
-def blueprint(matrix_range_rad: float, window_ns: tuple[int, int] | None = None) -> rrb.Blueprint:
+def blueprint(matrix_range_rad: float, shown_s: float | None = None) -> rrb.Blueprint:
     """The rerun viewer's layout of ``PANELS``: time series on the left, D, J, the bus and the
     recorder's counters on the right, following the newest data on ``TIMELINE``.
 
-    ``window_ns`` (first, last bus time in ns; a snapshot's): every time series shows exactly
-    that span, paused at its end. Without it the viewer's own default applies, which for a
-    timestamp timeline with more than 60 s of data is the cursor +-30 s: following the newest
-    data, the last 30 s and an empty 30 s after them.
+    ``shown_s`` (a snapshot's): every time series shows the last shown_s seconds up to the
+    time cursor, which follows the newest data; ``math.inf``: the whole recording. None: the
+    viewer's own default, which for a timestamp timeline with more than 60 s of data is the
+    cursor +-30 s, so following the newest data it shows the last 30 s and an empty 30 s
+    after them (fine while watching live, not for a picture of a run).
     """
     import rerun as rr
     import rerun.blueprint as rrb
 
     axis = None
-    if window_ns is not None:
-        start, end = (rrb.TimeRangeBoundary.absolute(nanos=int(x)) for x in window_ns)
+    if shown_s is not None:
+        end = rrb.TimeRangeBoundary.cursor_relative()
+        start = (
+            rrb.TimeRangeBoundary.infinite()
+            if math.isinf(shown_s)
+            else rrb.TimeRangeBoundary.cursor_relative(seconds=-float(shown_s))
+        )
+        if math.isinf(shown_s):
+            end = rrb.TimeRangeBoundary.infinite()
         axis = rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end), zoom_lock=True)
 
     def view(p: Panel) -> rrb.View:
@@ -133,11 +142,7 @@ def blueprint(matrix_range_rad: float, window_ns: tuple[int, int] | None = None)
     ]
     return rrb.Blueprint(
         rrb.Horizontal(*columns, column_shares=list(COLUMN_SHARES)),
-        rrb.TimePanel(
-            timeline=TIMELINE,
-            play_state="following" if window_ns is None else "paused",
-            state="collapsed",
-        ),
+        rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
         collapse_panels=True,
     )
 

@@ -3,11 +3,13 @@
 The panels are those of the rerun blueprint (``canflock.recording.layout.PANELS``), in the
 same grid: two columns (``COLUMN_SHARES``), rows by ``ROW_SHARES``, a pair side by side, and
 of a row with tabs only the visible one (tab 0). A time series panel plots every entity under
-its origin against bus time in seconds from the recording's first sample, labelled with the
-entity's ``SeriesLines`` names (a legend when there are few). The matrix panel shows the
-newest D as a heatmap over the FIXED colour range +-``matrix_range_rad`` (the recording's
-own depth range, else the recorder's default 0.5 rad) with a cyan-dark grey-yellow colormap
-like the viewer's CyanToYellow. A text panel shows the start of its document.
+its origin against bus time in seconds from the first sample shown, labelled with the
+entity's ``SeriesLines`` names (a legend when there are few); every time axis spans exactly
+the data shown, the recording's ``window_ns`` (``canflock.recording.overview``: the whole run
+or its last seconds) or else its first row to its last, with no empty span. The matrix
+panel shows the newest D as a heatmap over the FIXED colour range +-``matrix_range_rad``
+(the recording's own depth range, else the recorder's default 0.5 rad) with a cyan-dark
+grey-yellow colormap like the viewer's CyanToYellow. A text panel shows the start of its document.
 
 ``draw`` builds a ``matplotlib.figure.Figure`` of exactly W x H pixels (at ``DPI``; no
 pyplot, no backend chosen) and ``save`` writes it as PNG. This is the snapshot of a machine
@@ -55,11 +57,11 @@ def draw(
     fig = Figure(figsize=(width_px / DPI, height_px / DPI), dpi=DPI)
     name = rec.name or f"{rec.application_id} {rec.recording_id}"
     top = 1 - 0.35 * em / height_px
-    fig.text(0.004, top, f"{name}  [{rec.path.name}]", ha="left", va="top", fontsize=fs * 1.15)
+    fig.text(0.004, top, f"{name}  [{rec.label}]", ha="left", va="top", fontsize=fs * 1.15)
     note = NOTE if rec.complete else f"{NOTE}; the file was cut short (no footer)"
     fig.text(0.996, top, note, ha="right", va="top", fontsize=fs * 0.8, color="0.35")
-    t0 = rec.first_ns
-    fig.text(0.5, 0.3 * em / height_px, _time_label(t0), ha="center", va="bottom",
+    t0 = rec.window_ns[0] if rec.window_ns is not None else rec.first_ns
+    fig.text(0.5, 0.3 * em / height_px, _time_label(t0, rec), ha="center", va="bottom",
              fontsize=fs * 0.85)  # fmt: skip
     series: list[Axes] = []
     for panel, (x, y, w, h) in cells(width_px, height_px, em):
@@ -138,17 +140,30 @@ def _matrix_range(rec: Recording) -> float:
     return MATRIX_RANGE_RAD
 
 
-def _time_label(t0_ns: int | None) -> str:
-    """The time axes' label: seconds from the first sample, which is named (as a UTC date if
-    the bus clock is a wall clock, as the rig's is; a lockstep run's starts at 0 s)."""
+def _time_label(t0_ns: int | None, rec: Recording | None = None) -> str:
+    """The time axes' label: seconds from the first sample shown, which is named (as a UTC
+    date if the bus clock is a wall clock, as the rig's is; a lockstep run's starts at 0 s),
+    and the span shown."""
     if t0_ns is None:
         return "bus time (no samples in the recording)"
+    shown = ""
+    if rec is not None and rec.window_ns is not None:
+        shown = f"; {_duration((rec.window_ns[1] - rec.window_ns[0]) / 1e9)} shown"
     if t0_ns < EPOCH_2000_NS:
         start = f"bus time {t0_ns / 1e9:.3f} s"
     else:
         at = dt.datetime.fromtimestamp(t0_ns // 1_000_000 / 1e3, dt.UTC)
         start = at.strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] + " UTC"
-    return f"bus time, s from the first sample (t = 0: {start})"
+    return f"bus time, s from the first sample (t = 0: {start}{shown})"
+
+
+def _duration(s: float) -> str:
+    """``7325.0`` -> ``2 h 02 min 05 s``, ``59.5`` -> ``59.5 s``."""
+    if s < 60:
+        return f"{s:.1f} s"
+    h, rest = divmod(round(s), 3600)
+    m, sec = divmod(rest, 60)
+    return f"{h} h {m:02d} min {sec:02d} s" if h else f"{m} min {sec:02d} s"
 
 
 def _no_data(ax: Axes, fs: float) -> None:
@@ -201,12 +216,13 @@ def _series(ax: Axes, panel: Panel, rec: Recording, t0: int | None, fs: float) -
 
 
 def _share_time(axes: list[Axes], rec: Recording, t0: int | None) -> None:
-    """One time range on every time series panel: the whole recording."""
-    lasts = [int(e.bus_time_ns[-1]) for e in rec.entities.values() if e.bus_time_ns.size]
-    if t0 is None or not lasts or max(lasts) <= t0:
+    """One time range on every time series panel, exactly the data's: the window shown
+    (``Recording.window_ns``), else the whole recording, from its first row to its last."""
+    end = rec.window_ns[1] if rec.window_ns is not None else rec.last_ns
+    if t0 is None or end is None or end <= t0:
         return
     for ax in axes:
-        ax.set_xlim(0.0, (max(lasts) - t0) / 1e9)
+        ax.set_xlim(0.0, (end - t0) / 1e9)
 
 
 def _matrix(

@@ -196,6 +196,19 @@ def read_parts(paths: Sequence[Path], path: Path | None = None) -> Recording:
     )
 
 
+def head(path: Path) -> tuple[str, float | None]:
+    """(recording id, D's colour range: the upper end of a DepthImage's depth range, None if
+    none) of ``path``, from the static data the recorder logs before any row."""
+    with _open_reader(Path(path)) as (reader, entry, _, _):
+        for _, is_static, rb in _chunks(reader, entry, Path(path)):
+            if not is_static:
+                break
+            depth = _statics(rb).get(DEPTH_RANGE)
+            if depth:
+                return entry.recording_id, float(depth[0][1])
+        return entry.recording_id, None
+
+
 def files_in(path: Path) -> list[Path]:
     """The files of the one recording in a folder (``parts.in_folder``); RecordingError."""
     try:

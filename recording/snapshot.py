@@ -17,12 +17,21 @@ Two renderers (``renderer``: "auto", "viewer" or "plot"):
 matplotlib where none does, or where the viewer fails all the same (no binary, no render
 context, a timeout); ``Snapshot`` says which one made the picture and why. The PNG is written
 next to its final name and renamed, so a failed or timed-out run leaves no partial file.
+
+The recording: one .rrd file, or a split one (``canflock.recording.parts.find``: its folder,
+its first part, or the name the recorder was given), all of whose parts make one picture.
+The window: the whole run, or with ``last_s`` its last seconds of bus time. The viewer gets
+after the recording a blueprint of its own (``layout.blueprint(shown_s=...)``) whose time
+axes span exactly that (the recording's own one leaves the viewer's default: beyond 60 s of
+data, the cursor +-30 s, which showed the last 30 s and an empty 30 s after them); matplotlib
+draws ``canflock.recording.overview``'s window.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import math
 import os
 import re
 import shutil
@@ -92,8 +101,20 @@ def _last_error(stderr: str) -> str:
     return lines[-1][:300] if lines else "no output"
 
 
-def render(exe: str, rrd: Path, window_size: str, timeout_s: float) -> bytes:
-    """The PNG of ``rrd`` once the headless viewer has ingested all of it."""
+def render(
+    exe: str,
+    rrd: Path | list[Path],
+    window_size: str,
+    timeout_s: float,
+    last_s: float | None = None,
+) -> bytes:
+    """The PNG of ``rrd`` (a file, or the parts of one recording in order) once the headless
+    viewer has ingested all of it, its time axes on the whole run or its last ``last_s`` s."""
+    files = [rrd] if isinstance(rrd, Path) else list(rrd)
+    feed: list[Path | bytes] = [*files]
+    shown = snapshot_blueprint(files[-1], math.inf if last_s is None else last_s)
+    if shown is not None:
+        feed.append(shown)
     from rerun.experimental import ViewerClient
 
     deadline = time.monotonic() + timeout_s
@@ -122,7 +143,7 @@ def render(exe: str, rrd: Path, window_size: str, timeout_s: float) -> bytes:
         )
         assert proc.stdin is not None
         fed = threading.Event()
-        feeder = threading.Thread(target=_feed, args=(rrd, proc.stdin, fed), daemon=True)
+        feeder = threading.Thread(target=_feed, args=(feed, proc.stdin, fed), daemon=True)
         feeder.start()
         try:
             return _screenshot(ViewerClient, proc, port, fed, deadline, timeout_s)
@@ -142,12 +163,43 @@ def render(exe: str, rrd: Path, window_size: str, timeout_s: float) -> bytes:
                 proc.wait()
 
 
-def _feed(rrd: Path, stdin: IO[bytes], fed: threading.Event) -> None:
-    with contextlib.suppress(OSError), rrd.open("rb") as f:  # the viewer may die meanwhile
-        shutil.copyfileobj(f, stdin, 1 << 20)
+def _feed(sources: list[Path | bytes], stdin: IO[bytes], fed: threading.Event) -> None:
+    """Each file, then each stream of bytes, one after the other (rrd streams back to back)."""
+    with contextlib.suppress(OSError):  # the viewer may die meanwhile
+        for source in sources:
+            if isinstance(source, bytes):
+                stdin.write(source)
+                continue
+            with source.open("rb") as f:
+                shutil.copyfileobj(f, stdin, 1 << 20)
     with contextlib.suppress(OSError):
         stdin.close()
     fed.set()
+
+
+def snapshot_blueprint(newest: Path, shown_s: float) -> bytes | None:
+    """An rrd stream of the blueprint a snapshot shows (``layout.blueprint(range, shown_s)``,
+    D's colour range as ``newest`` has it), made active for the application: a blueprint
+    store alone (no recording properties, so no empty recording of its own). None if that
+    file cannot be looked at (the recording's own blueprint then applies)."""
+    import rerun as rr
+
+    from canflock.recording.layout import APPLICATION_ID, blueprint
+    from canflock.recording.plot import MATRIX_RANGE_RAD
+    from canflock.recording.read import RecordingError, head
+
+    try:
+        recording_id, matrix_range = head(newest)
+    except RecordingError:
+        return None
+    if matrix_range is None or not matrix_range > 0:
+        matrix_range = MATRIX_RANGE_RAD
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=False)
+    stream = rr.binary_stream(recording=rec)
+    rec.send_blueprint(blueprint(matrix_range, shown_s), make_active=True)
+    data = stream.read(flush=True)
+    rec.disconnect()
+    return data
 
 
 def _screenshot(
@@ -200,10 +252,28 @@ def snapshot(
     window_size: str = "1280x720",
     timeout_s: float = 60.0,
     renderer: str = "auto",
+    last_s: float | None = None,
 ) -> str:
     """Write the PNG of ``rrd`` (atomically); the renderer that made it (``VIEWER`` or
     ``PLOT``). SnapshotError if no renderer could (see ``take_snapshot``)."""
-    return take_snapshot(rrd, png, window_size, timeout_s, renderer).renderer
+    return take_snapshot(rrd, png, window_size, timeout_s, renderer, last_s).renderer
+
+
+def recording_files(rrd: Path) -> list[Path]:
+    """The files of the recording ``rrd`` names (``parts.find``), each checked to be an .rrd;
+    SnapshotError if one is not (or there is none)."""
+    from canflock.recording import parts
+    from canflock.recording.read import RecordingError, check_header
+
+    try:
+        files = parts.find(rrd)
+        for f in files:
+            check_header(f)
+    except (parts.PartsError, RecordingError) as exc:
+        raise SnapshotError(str(exc)) from None
+    except OSError as exc:
+        raise SnapshotError(f"cannot read {rrd}: {exc.strerror or exc}") from None
+    return files
 
 
 def take_snapshot(
@@ -212,30 +282,31 @@ def take_snapshot(
     window_size: str = "1280x720",
     timeout_s: float = 60.0,
     renderer: str = "auto",
+    last_s: float | None = None,
 ) -> Snapshot:
     """Write the PNG of ``rrd`` (atomically), window_size "WxH" pixels; which renderer made
-    it and why. renderer: "viewer" (rerun's headless viewer, which gives up after timeout_s),
-    "plot" (matplotlib) or "auto" (the viewer where a Vulkan adapter exists, else or if it
-    fails matplotlib). SnapshotError: unreadable recording, or no renderer made a picture."""
+    it and why. ``rrd``: an .rrd file, or a split recording (its folder, its first part or the
+    name the recorder was given: every part, one picture). ``last_s``: only the last seconds
+    of bus time (default: the whole run). renderer: "viewer" (rerun's headless viewer, which
+    gives up after timeout_s), "plot" (matplotlib) or "auto" (the viewer where a Vulkan
+    adapter exists, else or if it fails matplotlib). SnapshotError: unreadable recording, or
+    no renderer made a picture."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer {renderer!r}: one of {', '.join(RENDERERS)}")
     size = SIZE.match(window_size)
     if size is None:
         raise SnapshotError(f"window size {window_size!r}: expected WIDTHxHEIGHT, e.g. 1280x720")
-    from canflock.recording.read import RecordingError, check_header
-
-    try:
-        check_header(rrd)
-    except RecordingError as exc:
-        raise SnapshotError(str(exc)) from None
+    if last_s is not None and not last_s > 0:
+        raise SnapshotError(f"last {last_s} s: must be positive")
+    files = recording_files(rrd)
     if renderer == "plot":
-        _write(png, plot_png(rrd, window_size))
+        _write(png, plot_png(files, window_size, last_s))
         return Snapshot(PLOT)
     exe = rerun_binary()
     if renderer == "viewer":
         if exe is None:
             raise SnapshotError(MISSING_VIEWER)
-        _write(png, render(exe, rrd, window_size, timeout_s))
+        _write(png, render(exe, files, window_size, timeout_s, last_s))
         return Snapshot(VIEWER)
     why = vulkan.missing()
     failed = False
@@ -244,14 +315,14 @@ def take_snapshot(
     elif why is None:
         assert exe is not None
         try:
-            _write(png, render(exe, rrd, window_size, timeout_s))
+            _write(png, render(exe, files, window_size, timeout_s, last_s))
             return Snapshot(VIEWER)
         except NoRenderContextError:
             why = "no Vulkan adapter, the rerun viewer found no render context"
         except SnapshotError as exc:
             why, failed = f"the rerun viewer failed: {exc}", True
     try:
-        _write(png, plot_png(rrd, window_size))
+        _write(png, plot_png(files, window_size, last_s))
     except SnapshotError as exc:
         raise SnapshotError(f"{why}; and matplotlib: {exc}" if failed else str(exc)) from None
     return Snapshot(PLOT, why)
@@ -260,10 +331,13 @@ def take_snapshot(
 MISSING_VIEWER = "the rerun viewer binary is missing: pip install 'canflock[rerun]'"
 
 
-def plot_png(rrd: Path, window_size: str) -> bytes:
-    """The PNG of ``rrd`` drawn by matplotlib from its data (``canflock.recording.plot``)."""
+def plot_png(rrd: Path | list[Path], window_size: str, last_s: float | None = None) -> bytes:
+    """The PNG of ``rrd`` (a file, or the parts of one recording in order) drawn by matplotlib
+    from its data (``canflock.recording.plot``), the whole run or its last ``last_s`` s
+    (``canflock.recording.overview``)."""
     from canflock.recording import plot
-    from canflock.recording.read import RecordingError, read
+    from canflock.recording.overview import overview
+    from canflock.recording.read import RecordingError
 
     size = SIZE.match(window_size)
     if size is None:
@@ -272,7 +346,7 @@ def plot_png(rrd: Path, window_size: str) -> bytes:
     if w * h > MAX_PLOT_PIXELS:
         raise SnapshotError(f"{window_size} is too large a picture for matplotlib here")
     try:
-        rec = read(rrd)
+        rec = overview([rrd] if isinstance(rrd, Path) else rrd, last_s)
     except RecordingError as exc:
         raise SnapshotError(str(exc)) from None
     out = io.BytesIO()

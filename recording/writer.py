@@ -10,9 +10,11 @@ for the file is written when a part ends and at close; a recorder killed by SIGK
 
 Parts (``split_s`` > 0): the file named ``out`` is written as ``parts.part_path(out, k)``,
 k = 0, 1, ... (after the highest index already there: a restarted recorder never overwrites
-a part). A part holds the rows of one period of bus time: the periods are ``split_s`` long
-from the first row's bus time; a row older than the newest part's period (a late sample)
-goes into the newest part, so every row is in exactly one part. Each part is a recording of
+a part, and with ``continues`` it takes the recording id of the newest part there, so that
+rerun shows the parts of both as one recording, with a gap). A part holds the rows of one
+period of bus time: the periods are ``split_s`` long from the first row's bus time; a row
+older than the newest part's period (a late sample) goes into the newest part, so every row
+is in exactly one part. Each part is a recording of
 its own: the same application and recording id, its own blueprint and static data, and the
 recorder's closing document. ``keep`` bounds the parts on disk: after a new part is opened
 the oldest parts of the stem (by index, those of an earlier recorder too) are deleted until
@@ -123,7 +125,8 @@ class Writer:
     and static data; closing: the closing document; out: the file (or the parts' name), None
     for none; viewer_url: a running viewer, None for none; split_s: the parts' period of bus
     time (0: one file); keep: parts kept on disk (None: all); chunk_s: bus time the file's
-    rows are held to make a chunk; write_footer: end each file with rerun's footer.
+    rows are held to make a chunk; write_footer: end each file with rerun's footer;
+    continues: take the recording id of the parts already there.
     """
 
     recording_id: str
@@ -135,6 +138,7 @@ class Writer:
     keep: int | None = None
     chunk_s: float = 0.0
     write_footer: bool = False
+    continues: bool = True
     live: rr.RecordingStream | None = field(default=None, init=False)
     parts: list[Part] = field(default_factory=list, init=False)
     deleted: int = field(default=0, init=False)
@@ -148,10 +152,11 @@ class Writer:
             raise ValueError("keep: at least 1 part, and only with a split period")
         if not self.split_s >= 0 or not self.chunk_s >= 0:
             raise ValueError("split_s and chunk_s must be >= 0")
+        first = self._first_index() if self.out is not None else 0
         if self.viewer_url is not None:
             self.live = self._stream(rr.GrpcSink(self.viewer_url))
         if self.out is not None:
-            self._open(self._first_index(), 0)
+            self._open(first, 0)
 
     @property
     def split(self) -> bool:
@@ -177,13 +182,20 @@ class Writer:
         assert self.out is not None
         if not self.split:
             return 0
-        there = [parts_mod.index_of(p) for p in parts_mod.of_stem(self.out)]
-        first = max((i for i in there if i is not None), default=-1) + 1
-        if first:
-            log.info(
-                "%d parts of %s are there already: this recording starts at part %04d",
-                len(there), self.out.name, first,
-            )  # fmt: skip
+        there = parts_mod.of_stem(self.out)
+        if not there:
+            return 0
+        first = max(parts_mod.index_of(p) or 0 for p in there) + 1
+        if self.continues:
+            from canflock.recording.read import RecordingError, head
+
+            with contextlib.suppress(RecordingError, OSError):
+                self.recording_id = head(there[-1])[0]
+        log.info(
+            "%d parts of %s are there already: this recording goes on at part %04d%s",
+            len(there), self.out.name, first,
+            f" (recording {self.recording_id})" if self.continues else "",
+        )  # fmt: skip
         return first
 
     def _open(self, index: int, period: int) -> None:

@@ -225,6 +225,8 @@ CORE = ("protocol", "control", "sim_bus", "rig")
 LOADS_AN_EXTRA = {
     "canflock.nodes.recorder": "record and view (rerun, zenoh)",
     "canflock.recording.read": "reading an .rrd back (pyarrow)",
+    "canflock.recording.overview": "an .rrd summed up for its picture (pyarrow)",
+    "canflock.recording.writer": "the recorder's files and parts (rerun)",
     "canflock.recording.plot": "an .rrd drawn with matplotlib (snapshot without a Vulkan GPU)",
     "canflock.studies.reproduce.recording": "reproduce's recording.rrd (rerun)",
     "canflock.studies.figures": "reproduce's figures (matplotlib)",

@@ -93,14 +93,20 @@ def test_auto_with_an_adapter_takes_the_viewer(
 ) -> None:
     calls = []
 
-    def render(exe: str, path: Path, window_size: str, timeout_s: float) -> bytes:
-        calls.append((exe, path, window_size, timeout_s))
+    def render(
+        exe: str, files: list[Path], window_size: str, timeout_s: float, last_s: float | None
+    ) -> bytes:
+        calls.append((exe, files, window_size, timeout_s, last_s))
         return snap.PNG_MAGIC + b"from the viewer"
 
     monkeypatch.setattr(snap, "render", render)
     png = tmp_path / "out.png"
     assert snap.snapshot(rrd, png, "800x600", 5.0) == snap.VIEWER
-    assert calls == [("/nonexistent/rerun", rrd, "800x600", 5.0)]
+    assert snap.snapshot(rrd, png, "800x600", 5.0, last_s=30.0) == snap.VIEWER
+    assert calls == [
+        ("/nonexistent/rerun", [rrd], "800x600", 5.0, None),
+        ("/nonexistent/rerun", [rrd], "800x600", 5.0, 30.0),
+    ]
     assert png.read_bytes() == snap.PNG_MAGIC + b"from the viewer"
     assert snap.Snapshot(snap.VIEWER).describe() == "rerun headless viewer"
 
