@@ -80,7 +80,7 @@ from canflock.protocol.telemetry import HEADER, Kind
 from canflock.recording.layout import blueprint, bus_time_ns, reading_names
 from canflock.recording.parts import format_period, parse_period, part_path
 from canflock.recording.viewer import ViewerError, check_display, check_viewer_url, spawn_viewer
-from canflock.recording.writer import Rows, Writer, WriterError
+from canflock.recording.writer import Rows, Writer, WriterError, send_blueprint
 
 log = logging.getLogger(__name__)
 LAG_WINDOW = 65536  # arrival lags kept for the percentiles of stats()
@@ -275,7 +275,7 @@ class Recorder:
     def _setup(self, rec: rr.RecordingStream) -> None:
         """A new stream's (the viewer's, a file's, a part's) name, blueprint and static data."""
         rec.send_recording_name(f"canflock rig {self.rig}")
-        rec.send_blueprint(blueprint(self.matrix_range_rad), make_active=True)
+        send_blueprint(rec, blueprint(self.matrix_range_rad))
         log = rec.log
         n = self.n
         log("angles/theta_0", rr.SeriesLines(names="theta_0 (leader)"), static=True)

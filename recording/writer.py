@@ -69,6 +69,48 @@ class Rows:
         return Rows(self.entity, self.t_ns[mask], self.values[mask], self.image)
 
 
+def release() -> None:
+    """Free the native side of the streams no longer referenced. rerun 0.41 keeps a dropped
+    RecordingStream (its batcher and sink threads, about 0.3-1 MB) until a sweep that its
+    ``__del__`` runs too early to find it orphaned; ``rr.init`` runs the same sweep for the
+    same reason. Without it every part leaked that much (measured: +2 threads a part)."""
+    import gc
+
+    import rerun_bindings
+
+    gc.collect()
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
+
+
+def send_blueprint(stream: rr.RecordingStream, blueprint: Any) -> None:
+    """``stream.send_blueprint(blueprint, make_active=True)`` without its leak: rerun 0.41
+    logs the blueprint into an in-memory blueprint stream of its own on every call and never
+    disconnects it (2 threads and about 0.6 MB each, measured; ``release`` does not find it).
+    This makes the same stream, sends it the same way, and disconnects it."""
+    try:
+        import rerun_bindings as bindings
+        from rerun.recording_stream import RecordingStream
+
+        inner = bindings.new_blueprint(
+            application_id=APPLICATION_ID,
+            make_default=False,
+            make_thread_default=False,
+            default_enabled=True,
+        )
+        staging = RecordingStream._from_native(inner)
+    except (ImportError, AttributeError, TypeError):  # another rerun: its own way, leak or not
+        stream.send_blueprint(blueprint, make_active=True)
+        return
+    try:
+        staging.set_time("blueprint", sequence=0)
+        blueprint.to_blueprint()._log_to_stream(staging)
+        memory = staging.memory_recording()
+        assert memory is not None
+        bindings.send_blueprint(memory.storage, True, True, recording=stream.to_native())
+    finally:
+        staging.disconnect()
+
+
 def send(stream: rr.RecordingStream, rows: Rows) -> None:
     """One ``send_columns`` of ``rows`` on ``stream``."""
     index = [rr.TimeColumn(TIMELINE, timestamp=rows.t_ns.astype("datetime64[ns]"))]
@@ -239,6 +281,8 @@ class Writer:
         stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
         stream.disconnect()
         part.stream = None
+        del stream
+        release()
         part.closed = True
         with contextlib.suppress(OSError):
             part.size = part.path.stat().st_size
@@ -338,6 +382,8 @@ class Writer:
                 )
                 live.flush(timeout_sec=FLUSH_TIMEOUT_S)
                 live.disconnect()
+                del live
+                release()
 
     def info(self) -> list[dict[str, Any]]:
         """Each part still on disk (or the file): name, bytes, rows, bus time span, complete."""
