@@ -74,6 +74,12 @@ def of_stem(out: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
+def recorded(out: Path) -> bool:
+    """Whether the recording a recorder was told to write as ``out`` is there: the file
+    itself, or parts of it (``--split-every``)."""
+    return out.is_file() or bool(of_stem(out))
+
+
 def stem_of(part: Path) -> Path:
     """``DIR/<stem>.rrd`` of a part ``DIR/<stem>-NNNN.rrd`` (``part`` itself if no part)."""
     m = PART.match(part.name)

@@ -346,6 +346,39 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
 
 
 @pytest.mark.slow
+def test_record_splits_into_parts_by_bus_time_and_keeps_the_newest(
+    bridge: FakeBridge, tmp_path: Path
+) -> None:
+    """--split-every 1s --keep 2 on the fake bridge's 100 ticks per second of bus time: the
+    parts are whole seconds of bus time, the oldest deleted as new ones begin, and the final
+    stats name the parts on disk."""
+    from canflock.recording import parts
+
+    out = tmp_path / "split.rrd"
+    proc = record(bridge, out, "--followers", str(N), "--split-every", "1s", "--keep", "2",
+                  "--chunk", "0.5")  # fmt: skip
+    proc.wait_started()
+    assert "in parts of 1s of bus time (the newest 2 kept)" in proc.stderr
+    bridge.wait_subscribed()
+    for _ in range(450):  # 4.5 s of bus time: parts 0..4, 0..2 deleted
+        bridge.tick()
+        if bridge.k % 50 == 0:
+            time.sleep(0.15)
+    time.sleep(1.0)
+    code, stats = proc.finish(signal.SIGTERM)
+    assert code == 0, proc.stderr
+    files = parts.of_stem(out)
+    assert [p.name for p in files] == ["split-0003.rrd", "split-0004.rrd"]
+    assert [p["name"] for p in stats["parts"]] == [p.name for p in files]
+    assert stats["parts_deleted"] == 3 and all(p["complete"] for p in stats["parts"])
+    for p, info in zip(files, stats["parts"], strict=True):
+        verify(p)
+        assert info["bytes"] == p.stat().st_size
+    t = read(tmp_path).entities["/angles/theta_0"].bus_time_ns
+    assert [tick_of(x) for x in t] == list(range(300, 450))  # the kept seconds, every tick
+
+
+@pytest.mark.slow
 def test_followers_and_reading_come_from_the_bridge_config(tmp_path: Path) -> None:
     import tomli_w
 
@@ -489,6 +522,17 @@ def test_unreachable_zenoh_exits_2_with_one_line(tmp_path: Path) -> None:
         (["--out", "{tmp}/x.rrd", "{tmp}/none.toml"], "no such file"),
         (["--out", "{tmp}/x.rrd", "set-a", "--followers", "3"], "disagrees"),
         (["--out", "{tmp}/x.rrd", "--followers", "4", "--rig", "a/b"], "invalid rig"),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--split-every", "1 hour"], "--split-every"),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--keep", "3"], "only with --split-every"),
+        (
+            ["--out", "{tmp}/x.rrd", "--followers", "4", "--split-every", "1h", "--keep", "0"],
+            "--keep: at least 1",
+        ),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--chunk", "-1"], "--chunk"),
+        (
+            ["--out", "/nonexistent-dir/x.rrd", "--followers", "4", "--split-every", "1h"],
+            "no folder",
+        ),
     ],
 )
 def test_setup_errors_exit_2_before_zenoh(

@@ -113,6 +113,8 @@ def test_the_first_part_or_the_out_name_stands_for_every_part(split: tuple[Path,
     assert parts.find(files[0]) == files  # the first part
     assert parts.find(out.parent) == files  # the folder
     assert parts.find(files[1]) == [files[1]]  # another part: itself
+    assert parts.recorded(out) and parts.recorded(files[1])
+    assert not parts.recorded(out.with_name("other.rrd"))
 
 
 def test_a_late_sample_goes_into_the_newest_part(tmp_path: Path) -> None:
