@@ -6,6 +6,7 @@ Also runnable without the ``canflock`` entry point: ``python -m canflock.cli.rec
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -158,7 +159,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=_run)
 
 
+def quiet_footer_warning() -> None:
+    """rerun warns, for every file written without footer, that random access will suffer:
+    the recorder writes none on purpose (``canflock.recording.writer``), so that one warning
+    is turned off, unless RUST_LOG says otherwise. rerun reads RUST_LOG as it loads: call this
+    before anything imports it."""
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+
+
 def _run(args: argparse.Namespace) -> int:
+    quiet_footer_warning()
     from canflock.nodes.recorder import run_recorder
 
     return run_recorder(args)

@@ -25,6 +25,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def _run(args: argparse.Namespace) -> int:
+    from canflock.cli.record import quiet_footer_warning
+
+    quiet_footer_warning()
     from canflock.nodes.recorder import run_recorder
 
     return run_recorder(args)

@@ -415,6 +415,8 @@ class Recorder:
             t = bus_time_ns(np.array([latest])).astype(np.int64)
             batch.append(Rows("recorder/counters", t, counts))
             self.writer.send(batch)
+        else:  # nothing came since the last flush: what the file's chunk holds goes out now
+            self.writer.drain()
         with self._lock:
             self._totals.rows_sent += rows
             self._totals.flushes += 1

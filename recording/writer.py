@@ -357,6 +357,10 @@ class Writer:
 
     # -- closing ----------------------------------------------------------------------------
 
+    def drain(self) -> None:
+        """Write what is held now (the stream stopped: no point holding rows for a chunk)."""
+        self._write()
+
     def sync(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
         """Write what is held and wait until every stream has handed its data to its sink."""
         self._write()

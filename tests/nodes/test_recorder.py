@@ -371,6 +371,7 @@ def test_record_splits_into_parts_by_bus_time_and_keeps_the_newest(
     assert [p.name for p in files] == ["split-0003.rrd", "split-0004.rrd"]
     assert [p["name"] for p in stats["parts"]] == [p.name for p in files]
     assert stats["parts_deleted"] == 3 and all(p["complete"] for p in stats["parts"])
+    assert "write_footer" not in proc.stderr  # rerun's warning about the footer: turned off
     for p, info in zip(files, stats["parts"], strict=True):
         verify(p)
         assert info["bytes"] == p.stat().st_size

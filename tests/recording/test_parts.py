@@ -227,3 +227,22 @@ def test_a_torn_newest_part_reads_up_to_the_tear(split: tuple[Path, dict], tmp_p
     assert t.size == TICKS  # only the closing document was lost
     with pytest.raises(RecordingError, match="not closed"):
         read_rrd(copies)
+
+
+def test_rows_held_for_a_chunk_go_out_when_the_stream_stops(tmp_path: Path) -> None:
+    out = tmp_path / "held.rrd"
+    r = rig.recorder(out, write_footer=False, chunk_s=3600.0)
+    part = r.writer.current
+    assert part is not None and part.stream is not None
+    for k in range(20):
+        rig.tick(r, k)
+    r.flush()
+    part.stream.flush(timeout_sec=30.0)
+    assert read(out).entities["/angles/theta_0"].bus_time_ns.size == 0  # held for a chunk
+    r.flush()  # nothing new came: the stream stopped, so what is held is written
+    part.stream.flush(timeout_sec=30.0)
+    np.testing.assert_array_equal(
+        read(out).entities["/angles/theta_0"].bus_time_ns,
+        layout.bus_time_ns(np.array([rig.bus_time(k) for k in range(20)])).astype(np.int64),
+    )
+    r.close()
