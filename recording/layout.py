@@ -10,6 +10,7 @@ rerun viewer's layout; ``canflock.recording.plot`` draws the same panels with ma
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -20,6 +21,9 @@ if TYPE_CHECKING:
 
 APPLICATION_ID = "canflock"
 TIMELINE = "bus_time"
+#: the recorder's statistics (markdown), logged static as it closes a file or part: the last
+#: thing in a file it closed, so a file without it was cut short
+CLOSING = "/recorder/stats"
 
 PanelKind = Literal["series", "matrix", "text"]
 
@@ -92,10 +96,30 @@ def rows(column: int) -> list[list[Panel]]:
     return [out[r] for r in sorted(out)]
 
 
-def blueprint(matrix_range_rad: float) -> rrb.Blueprint:
+def blueprint(matrix_range_rad: float, shown_s: float | None = None) -> rrb.Blueprint:
     """The rerun viewer's layout of ``PANELS``: time series on the left, D, J, the bus and the
-    recorder's counters on the right, following the newest data on ``TIMELINE``."""
+    recorder's counters on the right, following the newest data on ``TIMELINE``.
+
+    ``shown_s`` (a snapshot's): every time series shows the last shown_s seconds up to the
+    time cursor, which follows the newest data; ``math.inf``: the whole recording. None: the
+    viewer's own default, which for a timestamp timeline with more than 60 s of data is the
+    cursor +-30 s, so following the newest data it shows the last 30 s and an empty 30 s
+    after them (fine while watching live, not for a picture of a run).
+    """
+    import rerun as rr
     import rerun.blueprint as rrb
+
+    axis = None
+    if shown_s is not None:
+        end = rrb.TimeRangeBoundary.cursor_relative()
+        start = (
+            rrb.TimeRangeBoundary.infinite()
+            if math.isinf(shown_s)
+            else rrb.TimeRangeBoundary.cursor_relative(seconds=-float(shown_s))
+        )
+        if math.isinf(shown_s):
+            end = rrb.TimeRangeBoundary.infinite()
+        axis = rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end), zoom_lock=True)
 
     def view(p: Panel) -> rrb.View:
         name = title(p, matrix_range_rad)
@@ -103,7 +127,7 @@ def blueprint(matrix_range_rad: float) -> rrb.Blueprint:
             return rrb.Spatial2DView(origin=p.origin, name=name)
         if p.kind == "text":
             return rrb.TextDocumentView(origin=p.origin, name=name)
-        return rrb.TimeSeriesView(origin=p.origin, name=name)
+        return rrb.TimeSeriesView(origin=p.origin, name=name, axis_x=axis)
 
     def row(panels: list[Panel]) -> rrb.View | rrb.Container:
         if len(panels) == 1:

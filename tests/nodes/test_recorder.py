@@ -34,7 +34,7 @@ from canflock.protocol import telemetry
 from canflock.protocol.telemetry import Kind
 from canflock.recording import layout
 from canflock.recording import viewer as rr_viewer
-from canflock.recording.read import read_rrd
+from canflock.recording.read import read, read_rrd
 
 RERUN = Path(sys.executable).with_name("rerun")
 T0 = 1_800_000_000.0  # bus time of tick 0 (epoch s)
@@ -214,11 +214,20 @@ def final_stats(data: dict[str, dict[str, list[Any]]]) -> dict[str, Any]:
     return json.loads(match.group(1))
 
 
+def without_parts(stats: dict[str, Any]) -> dict[str, Any]:
+    """The stats but the files' (the closing document in a file cannot hold its own size)."""
+    return {k: v for k, v in stats.items() if k != "parts"}
+
+
 def verify(path: Path) -> None:
+    """rerun loads it all (the recorder writes no footer: rerun's check of one is off) and
+    the recorder closed it (its closing document is in it)."""
     done = subprocess.run(
-        [str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, check=False
-    )
+        [str(RERUN), "rrd", "verify", "--check-footers", "false", str(path)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+    assert read(path).complete
 
 
 # -- a recorder stopped by a signal --------------------------------------------------------------
@@ -245,7 +254,9 @@ def test_stopped_recorder_leaves_a_complete_rrd_with_the_values(
     # late join: consistent data, no bogus gaps, nothing malformed
     assert stats["gaps"] == stats["missed"] == stats["duplicates"] == stats["out_of_order"] == 0
     assert stats["malformed"] == stats["mismatched"] == stats["unknown_key"] == 0
-    assert final_stats(data) == stats
+    assert without_parts(final_stats(data)) == without_parts(stats)
+    assert [p["name"] for p in stats["parts"]] == ["run.rrd"] and stats["parts"][0]["complete"]
+    assert stats["parts"][0]["bytes"] == out.stat().st_size
 
     for entity, key, column in [
         ("/angles/theta_0", "leader/state", 0),
@@ -332,6 +343,40 @@ def test_gaps_duplicates_and_malformed_payloads_are_counted_and_ignored(
     assert len(data["/matrix/D"]["bus_time"]) == 91  # the 4x4 matrix ignored
     counters = data["/recorder/counters"]["Scalars:scalars"][-1]
     assert counters[:2] == [1.0, 1.0]  # gaps, missed
+
+
+@pytest.mark.slow
+def test_record_splits_into_parts_by_bus_time_and_keeps_the_newest(
+    bridge: FakeBridge, tmp_path: Path
+) -> None:
+    """--split-every 1s --keep 2 on the fake bridge's 100 ticks per second of bus time: the
+    parts are whole seconds of bus time, the oldest deleted as new ones begin, and the final
+    stats name the parts on disk."""
+    from canflock.recording import parts
+
+    out = tmp_path / "split.rrd"
+    proc = record(bridge, out, "--followers", str(N), "--split-every", "1s", "--keep", "2",
+                  "--chunk", "0.5")  # fmt: skip
+    proc.wait_started()
+    assert "in parts of 1s of bus time (the newest 2 kept)" in proc.stderr
+    bridge.wait_subscribed()
+    for _ in range(450):  # 4.5 s of bus time: parts 0..4, 0..2 deleted
+        bridge.tick()
+        if bridge.k % 50 == 0:
+            time.sleep(0.15)
+    time.sleep(1.0)
+    code, stats = proc.finish(signal.SIGTERM)
+    assert code == 0, proc.stderr
+    files = parts.of_stem(out)
+    assert [p.name for p in files] == ["split-0003.rrd", "split-0004.rrd"]
+    assert [p["name"] for p in stats["parts"]] == [p.name for p in files]
+    assert stats["parts_deleted"] == 3 and all(p["complete"] for p in stats["parts"])
+    assert "write_footer" not in proc.stderr  # rerun's warning about the footer: turned off
+    for p, info in zip(files, stats["parts"], strict=True):
+        verify(p)
+        assert info["bytes"] == p.stat().st_size
+    t = read(tmp_path).entities["/angles/theta_0"].bus_time_ns
+    assert [tick_of(x) for x in t] == list(range(300, 450))  # the kept seconds, every tick
 
 
 @pytest.mark.slow
@@ -478,6 +523,17 @@ def test_unreachable_zenoh_exits_2_with_one_line(tmp_path: Path) -> None:
         (["--out", "{tmp}/x.rrd", "{tmp}/none.toml"], "no such file"),
         (["--out", "{tmp}/x.rrd", "set-a", "--followers", "3"], "disagrees"),
         (["--out", "{tmp}/x.rrd", "--followers", "4", "--rig", "a/b"], "invalid rig"),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--split-every", "1 hour"], "--split-every"),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--keep", "3"], "only with --split-every"),
+        (
+            ["--out", "{tmp}/x.rrd", "--followers", "4", "--split-every", "1h", "--keep", "0"],
+            "--keep: at least 1",
+        ),
+        (["--out", "{tmp}/x.rrd", "--followers", "4", "--chunk", "-1"], "--chunk"),
+        (
+            ["--out", "/nonexistent-dir/x.rrd", "--followers", "4", "--split-every", "1h"],
+            "no folder",
+        ),
     ],
 )
 def test_setup_errors_exit_2_before_zenoh(
