@@ -311,10 +311,20 @@ def _print_summary(console: object, result: object) -> None:
             f"bus: {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
             f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
         )
-    shown = {"demo.rrd": "demo.rrd", "demo.png": "demo.png"}
+    from canflock.recording.parts import of_stem
+
+    rrd = [p.name for p in of_stem(result.run / "demo.rrd")] or ["demo.rrd"]
+    shown = {
+        "demo.rrd": rrd[0] if len(rrd) == 1 else f"{rrd[0]} .. {rrd[-1]}",
+        "demo.png": "demo.png",
+    }
     if result.picture and "matplotlib" in result.picture:  # said where no viewer could render
         shown["demo.png"] = f"demo.png {result.picture}"
-    extra = "".join(f", {shown[f]}" for f in shown if (result.run / f).exists())
+    here = {
+        "demo.rrd": (result.run / rrd[0]).exists(),
+        "demo.png": (result.run / "demo.png").exists(),
+    }
+    extra = "".join(f", {shown[f]}" for f in shown if here[f])
     from canflock.nodes.buslog import bus_log_files
 
     files = bus_log_files(result.run) or [result.run / "bus.log"]

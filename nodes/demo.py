@@ -50,6 +50,7 @@ from canflock.nodes.samples import PART_ROWS
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
 from canflock.protocol.ids import NmtCommand, NmtState
+from canflock.recording.parts import recorded
 from canflock.rig.rig import Rig
 from canflock.sim_bus.capabilities import bus_time
 from canflock.sim_bus.url import parse_url
@@ -216,6 +217,7 @@ class DemoPlan:
     bus_log: str = DEFAULT_BUS_LOG  # the bus log's format: bus<bus_log> (nodes.buslog)
     part_rows: int = PART_ROWS  # the nodes' samples go to parts of this many rows
     bus_log_rotate: Rotation = NEVER  # its segments bus-NNNN<bus_log>, when on
+    split_s: float = 0.0  # the recording in parts demo-NNNN.rrd of this much bus time (0: one)
 
     @property
     def hop(self) -> bool:
@@ -239,9 +241,11 @@ def plan_demo(
     bus_log: str = DEFAULT_BUS_LOG,
     part_rows: int = PART_ROWS,
     bus_log_rotate: Rotation | None = None,
+    split_s: float | None = None,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
-    a bus log format that cannot be written). ``bus_log_rotate`` None: ``long_run_rotation``."""
+    a bus log format that cannot be written). ``bus_log_rotate`` None: ``long_run_rotation``;
+    ``split_s`` None: the recording splits as the bus log rotates by time (0: one file)."""
     log_format(f"bus{bus_log}")
     hop = rig.network.gateway_hop
     if hop and not (zenoh and bus_url is None):
@@ -255,6 +259,7 @@ def plan_demo(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
         duration, bus_log, part_rows,
         long_run_rotation(duration) if bus_log_rotate is None else bus_log_rotate,
+        (long_run_rotation(duration).every_s or 0.0) if split_s is None else split_s,
     )  # fmt: skip
 
 
@@ -275,6 +280,7 @@ def run_demo(
     bus_log: str = DEFAULT_BUS_LOG,
     part_rows: int = PART_ROWS,
     bus_log_rotate: Rotation | None = None,
+    split_s: float | None = None,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -284,10 +290,11 @@ def run_demo(
     wall clock by default). ``launch``: how the processes start (``canflock.nodes.launch``).
     ``bus_log``: the bus log's suffix, its format (bus.log.gz, gzip-compressed candump, by
     default); ``part_rows``: the rows of the nodes' sample parts; ``bus_log_rotate``: the bus
-    log's rotation into segments (default: ``long_run_rotation``). ``duration_s`` inf: until
+    log's rotation into segments (default: ``long_run_rotation``); ``split_s``: the
+    recording's parts (default: as the bus log's time rotation). ``duration_s`` inf: until
     stopped."""
     plan = plan_demo(  # before anything
-        rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate
+        rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate, split_s
     )
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
@@ -403,6 +410,7 @@ class Demo:
                 self.scenario,
                 *(["--connect-viewer", view] if view and view != "spawn" else []),
                 *zargs, "--out", str(p.run / "demo.rrd"),
+                *(["--split-every", f"{p.split_s:g}s"] if p.split_s else []),
             ]  # fmt: skip
             self.services.start("recorder", rec, self.logs)
 
@@ -521,7 +529,7 @@ class Demo:
             code = self.services.stop(name, timeout=20.0)
             if code not in (None, 0) and name not in result.dead:
                 result.dead[name] = f"exited with code {code}"
-        if screenshot and (run / "demo.rrd").exists():
+        if screenshot and recorded(run / "demo.rrd"):
             self._screenshot()
         self._summarize(ran)
         result.exit_code = 1 if result.dead or result.missed_start else 0

@@ -52,7 +52,7 @@ MONITOR_S = 0.05  # bus faults: the broker's statistics (error frames, node stat
 SCHED_SLACK_S = 0.05  # bounds seen by the supervisor's loop allow this much lateness
 #: every run rotates its files within its few seconds, so that a kill -9 hits a rotated run
 #: and the check reads its newest files: sample parts of 250 rows (0.5 s at the campaign's
-#: 500 Hz: the killed node has some), bus log segments of 2 s of bus time
+#: 500 Hz: the killed node has some), bus log segments and recording parts of 2 s of bus time
 PART_ROWS = 250
 ROTATE = Rotation(every_s=2.0)
 
@@ -639,6 +639,7 @@ def run_fault(
             screenshot=False,
             part_rows=PART_ROWS,
             bus_log_rotate=ROTATE,
+            split_s=ROTATE.every_s,
         )
         code, summary, dead, error = result.exit_code, result.summary, result.dead, None
         warnings = result.warnings
