@@ -65,7 +65,7 @@ def overview(files: Sequence[Path], last_s: float | None = None, points: int = P
     if points < 1:
         raise ValueError(f"points: at least 1 (got {points})")
     end = _end(files)
-    starts = [_first_ns(f) for f in files[:-1]] + [None]
+    starts = [_first_ns(f) for f in files]  # the newest one's too: a single file's beginning
     known = [s for s in starts if s is not None]
     first = min(known) if known else None
     if last_s is not None and end is not None:

@@ -169,3 +169,20 @@ def test_the_viewer_gets_a_blueprint_of_the_window(long_run: Path) -> None:
                 name for c in reader.stream(store=bp) for name in c.to_record_batch().schema.names
             }
         assert any("TimeAxis:view_range" in c for c in columns), columns
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_a_long_recording_is_spread_over_every_span(
+    long_run: Path, tmp_path: Path, split: bool
+) -> None:
+    """Each of the points spans gets its own rows, one file or parts (a single file's window
+    once began at its end: every row fell in the first span, a straight line end to end)."""
+    if split:
+        files = parts.find(long_run)
+    else:
+        files = [tmp_path / "one.rrd"]
+        rig.record(files[0], TICKS, write_footer=False, dt=DT, every=50)
+    rec = overview(files, points=100)
+    t = rec.entities["/angles/theta_2"].bus_time_ns
+    assert t.size >= 190  # two rows in (nearly) every one of the 100 spans
+    assert rec.window_ns is not None and rec.window_ns[1] - rec.window_ns[0] == t[-1] - t[0]
