@@ -311,26 +311,28 @@ def _print_summary(console: object, result: object) -> None:
             f"bus: {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
             f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
         )
+    console.print(f"run folder: {result.run} ({_run_files(result)})")
+    print("", file=sys.stderr)
+
+
+def _run_files(result: Any) -> str:
+    """What the run folder holds, for the last line: the bus log (its segments), nodes/,
+    summary.json, the recording (its parts) and its picture."""
+    from canflock.nodes.buslog import bus_log_files
     from canflock.recording.parts import of_stem
 
-    rrd = [p.name for p in of_stem(result.run / "demo.rrd")] or ["demo.rrd"]
-    shown = {
-        "demo.rrd": rrd[0] if len(rrd) == 1 else f"{rrd[0]} .. {rrd[-1]}",
-        "demo.png": "demo.png",
-    }
-    if result.picture and "matplotlib" in result.picture:  # said where no viewer could render
-        shown["demo.png"] = f"demo.png {result.picture}"
-    here = {
-        "demo.rrd": (result.run / rrd[0]).exists(),
-        "demo.png": (result.run / "demo.png").exists(),
-    }
-    extra = "".join(f", {shown[f]}" for f in shown if here[f])
-    from canflock.nodes.buslog import bus_log_files
+    def span(names: list[str]) -> str:
+        return names[0] if len(names) == 1 else f"{names[0]} .. {names[-1]}"
 
-    files = bus_log_files(result.run) or [result.run / "bus.log"]
-    log = files[0].name if len(files) == 1 else f"{files[0].name} .. {files[-1].name}"
-    console.print(f"run folder: {result.run} ({log}, nodes/, summary.json{extra})")
-    print("", file=sys.stderr)
+    run = result.run
+    out = [span([p.name for p in bus_log_files(run)] or ["bus.log"]), "nodes/", "summary.json"]
+    rrd = [p.name for p in of_stem(run / "demo.rrd")] or ["demo.rrd"]
+    if (run / rrd[0]).exists():
+        out.append(span(rrd))
+    if (run / "demo.png").exists():
+        picture = result.picture and "matplotlib" in result.picture  # no viewer could render
+        out.append(f"demo.png {result.picture}" if picture else "demo.png")
+    return ", ".join(out)
 
 
 def _num(x: float | None, spec: str) -> str:

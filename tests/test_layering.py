@@ -21,7 +21,7 @@ ALLOWED: dict[str, set[str]] = {
     "control": {"numpy", "numba"},
     "sim_bus": {"can", "numpy"},
     "rig": {"protocol", "control", "sim_bus", "pydantic", "tomli_w"},
-    "recording": {"protocol", "numpy", "rerun", "pyarrow", "matplotlib"},
+    "recording": {"protocol", "numpy", "rerun", "rerun_bindings", "pyarrow", "matplotlib"},
     "nodes": {
         "protocol", "control", "sim_bus", "rig", "recording",
         "can", "numpy", "zenoh", "rerun", "tomli_w", "setproctitle", "canopen",
@@ -217,7 +217,7 @@ def test_the_cycle_finder_finds_cycles() -> None:
 # --- optional libraries (the extras) ------------------------------------------------------
 
 #: the optional libraries, by top-level module (canflock.cli.extras.EXTRA_OF has their extras)
-OPTIONAL = {"zenoh", "rerun", "pyarrow", "matplotlib"}
+OPTIONAL = {"zenoh", "rerun", "rerun_bindings", "pyarrow", "matplotlib"}
 #: the packages a core install runs (simulator, scenarios, simulated bus): never any of them
 CORE = ("protocol", "control", "sim_bus", "rig")
 #: the modules that import an optional library as they load (themselves, or through another

@@ -26,6 +26,7 @@ from canflock.nodes.buslog import bus_log_files, read_frames
 from canflock.nodes.samples import read_samples
 from canflock.protocol import ids
 from canflock.protocol.codec import codec
+from canflock.recording.parts import find as find_parts
 from canflock.recording.read import read_rrd
 from canflock.rig import scenario_file as sf
 from tests.nodes.sockets import LOOPBACK, _tree, open_sockets
@@ -215,7 +216,9 @@ def test_the_recording_holds_the_bus_matrix_and_the_topology_error(
     assert code == 0, text
     rig = sf.load_rig(str(out / "scenario.toml"))
     n = rig.scenario.n
-    data = read_rrd(out / "demo.rrd")
+    (rrd,) = find_parts(out / "demo.rrd")  # an endless run: hourly parts, one so far
+    assert rrd.name == "demo-0000.rrd"
+    data = read_rrd(rrd)
     m = data["/matrix/D"]
     ticks = np.array(m["bus_time"]) * 1e-9
     D = np.array([np.frombuffer(bytes(b[0]), dtype="<f8").reshape(n + 1, n + 1)
@@ -382,7 +385,7 @@ def test_sigterm_stops_an_endless_run_cleanly_with_a_summary(normal_run: NormalR
     rx = read_samples(out / "nodes", "motor-2")
     assert rx is not None and s["latency_s"]["motor-2"]["reference"]["n"] == rx["rx_counter"].size
     assert (out / "bus-0000.log.gz").stat().st_size > 0
-    assert (out / "demo.rrd").stat().st_size > 0 and (out / "demo.png").exists()
+    assert (out / "demo-0000.rrd").stat().st_size > 0 and (out / "demo.png").exists()
 
 
 @NORMAL_RUN
