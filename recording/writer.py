@@ -14,20 +14,20 @@ a part, and with ``continues`` it takes the recording id of the newest part ther
 rerun shows the parts of both as one recording, with a gap). A part holds the rows of one
 period of bus time: the periods are ``split_s`` long from the first row's bus time; a row
 older than the newest part's period (a late sample) goes into the newest part, so every row
-is in exactly one part. Each part is a recording of
-its own: the same application and recording id, its own blueprint and static data, and the
-recorder's closing document. ``keep`` bounds the parts on disk: after a new part is opened
-the oldest parts of the stem (by index, those of an earlier recorder too) are deleted until
-``keep`` are left; they are counted and logged.
+is in exactly one part. Each part is a recording of its own: the same application and
+recording id, its own blueprint and static data, and the recorder's closing document.
+``keep`` bounds the parts on disk: after a new part is opened the oldest parts of the stem
+(by index, those of an earlier recorder too) are deleted until ``keep`` are left; they are
+counted and logged.
 
 Footer: rerun's FileSink can end a file with a footer, a manifest of every chunk, which it
 builds in memory as it writes: about 0.4 kB per chunk until the file closes (70 MB per hour
 at the demo's rates with 0.5 s chunks). Without it (``write_footer`` False) the recorder's
 memory stays flat; rerun and ``canflock.recording.read`` then read the file by scanning it,
-which rerun documents as semantically equivalent (only ``rerun rrd verify`` insists on a
-footer). Either way the last thing the writer puts in a file is its closing document
-(``layout.CLOSING``, the recorder's statistics as markdown): a file that ends with it was
-closed, one without it was cut short (``Recording.complete``).
+which rerun documents as semantically equivalent (``rerun rrd verify`` insists on a footer
+unless given ``--check-footers false``). Either way the last thing the writer puts in a file
+is its closing document (``layout.CLOSING``, the recorder's statistics as markdown): a file
+that ends with it was closed, one without it was cut short (``Recording.complete``).
 """
 
 from __future__ import annotations
