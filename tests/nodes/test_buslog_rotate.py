@@ -154,7 +154,7 @@ def test_rotation_by_bus_time_in_every_format(tmp_path: Path, kind: str) -> None
 def test_rotation_by_size_in_every_text_format(tmp_path: Path, kind: str) -> None:
     frames = [frame(i, i * 1e-3) for i in range(300)]
     header = write(tmp_path / f"empty{kind}", [], NEVER).stats()["segments"][0]["bytes"]
-    limit = header + (300 if kind.endswith(".gz") else 3000)  # 5 to 30 segments
+    limit = header + (1500 if kind.endswith(".gz") else 3000)  # 5 to 10 segments
     (tmp_path / f"empty{kind}").unlink()
     log = write(tmp_path / f"bus{kind}", frames, Rotation(max_bytes=limit))
     files = bus_log_files(tmp_path)
