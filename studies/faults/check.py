@@ -442,6 +442,8 @@ def data_lost(
     window = (fault[0], fault[1] + WINDOW_SLACK_S)
     if (f.target == "leader" and f.restore_s is None) or f.target == "broker":
         window = (fault[0], math.inf)  # nothing comes back: everything after is the fault's
+    if f.outcome == "disk_full":  # the disk stays full: the parts the nodes could not write
+        window = (fault[0], math.inf)  # from then on are missing, their receptions with them
     inside, outside, refused = _references_missed([m for m in motors if m.name != f.target], window)
     bus = load_json(run / "bus.json")
     log = bus_log_files(run)
