@@ -9,8 +9,8 @@
 #   4. the node image (docker/Dockerfile with BASE = that image) through podman-compose;
 #   5. the rig of docker/compose.yaml for CANFLOCK_CI_RUN_S seconds (supervisor --duration),
 #      then `stop`: every container must exit 0 (none killed);
-#   6. checks of the data folder: rig.rrd opens (`rerun rrd verify`, and read back with
-#      canflock.recording.read: angles/theta_i and sync/E of all 4 followers), bus.log decodes,
+#   6. checks of the data folder: rig.rrd opens (`rerun rrd verify --check-footers false`:
+#      the recorder writes no footer; and read back with canflock.recording.read: angles/theta_i and sync/E of all 4 followers), bus.log decodes,
 #      every CAN node wrote its statistics;
 #   7. always: `down -v` (containers and volumes of this run), phase durations.
 #
@@ -190,7 +190,7 @@ rig() {
 verify() {
     ls -l "$DATA" "$DATA/nodes" >&2
     if "$VENV/bin/rerun" rrd --help 2>/dev/null | grep -q '^ *verify'; then
-        bounded 120 "$VENV/bin/rerun" rrd verify "$DATA/rig.rrd"
+        bounded 120 "$VENV/bin/rerun" rrd verify --check-footers false "$DATA/rig.rrd"  # no footer: see recording/writer.py
     else
         say "this rerun has no 'rrd verify': the Python check only"
     fi
