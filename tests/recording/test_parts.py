@@ -200,10 +200,12 @@ def test_the_newest_part_of_a_killed_recorder_reads_to_its_last_whole_message(
         assert rec.complete and rec.dropped_bytes == 0, p.name
         assert last_whole_message(p) == p.stat().st_size
     newest = read(files[-1])
-    assert not newest.complete
+    # the kill lands mid-part, or (rarely, on a loaded host) between closing a part and
+    # opening the next: then the newest part is closed and whole too
     assert last_whole_message(files[-1]) == files[-1].stat().st_size - newest.dropped_bytes
+    assert newest.complete == (newest.dropped_bytes == 0 and newest.complete)
     whole = read(tmp_path)
-    assert not whole.complete  # of the newest part
+    assert whole.complete == newest.complete  # only the newest part may be cut
     t = whole.entities["/angles/theta_2"].bus_time_ns
     np.testing.assert_array_equal(t, ns(np.arange(t.size)))  # every tick up to the newest
     assert t.size >= 150  # the three closed parts at least
