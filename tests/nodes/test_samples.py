@@ -149,6 +149,8 @@ from canflock.nodes.samples import SampleSink
 sink = SampleSink(Path(sys.argv[1]), "node", rows=1000)
 k = 0
 while True:
+    while sink.parts - sink.written > 2:  # keep within the queue: a drop is another test's
+        time.sleep(0.001)
     sink.submit({"sample_k": np.arange(k, k + 1000, dtype=float), "t0": np.array([0.0])})
     k += 1000
     time.sleep(0.002)
