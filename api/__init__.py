@@ -41,6 +41,7 @@ from canflock.control.scenario import Scenario
 from canflock.control.simulate import Trajectory
 from canflock.control.simulate import simulate as _simulate
 from canflock.nodes.demo import DemoResult
+from canflock.nodes.retention import Retention
 from canflock.nodes.samples import PART_ROWS, iter_parts, read_samples, sample_names
 from canflock.rig import scenario_file
 from canflock.rig.rig import Rig
@@ -56,6 +57,7 @@ __all__ = [
     "Loaded",
     "Recording",
     "RecordingError",
+    "Retention",
     "Rig",
     "RunData",
     "Scenario",
@@ -119,13 +121,16 @@ def run_rig(
     bus: str | None = None,
     status: Callable[[str], Any] | None = None,
     part_rows: int = PART_ROWS,
+    retention: Retention | None = None,
 ) -> DemoResult:
     """Run the rig as ``canflock demo`` does (the bus, the leader and one process per motor)
     for ``seconds`` (default: the scenario's duration) into the run folder ``out``; ``zenoh``
     adds the bridge and the recorder (demo.rrd), ``bus`` a real bus (``socketcan:vcan0``)
     instead of a simulated one. The result's ``exit_code`` is 0 when every node ran to the
     end; ``run`` is the folder, ``summary`` what summary.json holds, ``dead`` who died.
-    ``part_rows``: the nodes stream their samples in parts of this many rows. ValueError for
+    ``part_rows``: the nodes stream their samples in parts of this many rows; ``retention``:
+    what a run longer than its span keeps whole (default ``Retention()``: the newest 15
+    minutes, one sample in 10 before; ``Retention.KEEP_ALL``: everything). ValueError for
     a rig that cannot run so (e.g. a gateway hop without zenoh), PluginError (a ValueError)
     for a plugin that does not compile or run, before anything starts."""
     from canflock.nodes.demo import run_demo
@@ -143,7 +148,7 @@ def run_rig(
     out.mkdir(parents=True, exist_ok=True)
     return run_demo(
         rig, data, out, bus, None, status=status, zenoh=zenoh, screenshot=False, launch=launch,
-        part_rows=part_rows,
+        part_rows=part_rows, retention=retention,
     )  # fmt: skip
 
 

@@ -87,6 +87,7 @@ def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
     """--out and how the run folder's files are written: the bus log, the samples' parts."""
     from canflock.cli.common import positive_int
     from canflock.nodes.buslog import DEFAULT_BUS_LOG, ROTATE_HELP, SUFFIX_HELP
+    from canflock.nodes.retention import STRIDE
     from canflock.nodes.samples import PART_ROWS
 
     p.add_argument("--out", type=Path, help="run folder (default: runs/demo-<timestamp>)")
@@ -104,6 +105,27 @@ def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
         help="the bus log in segments bus-NNNN.SUFFIX (default auto: every hour of bus time "
         "for a run longer than an hour or --duration forever, else one file; 'off': one "
         f"file): {ROTATE_HELP}",
+    )
+    p.add_argument(
+        "--keep-full",
+        default="15min",
+        metavar="SPAN",
+        help="keep the newest SPAN of the run whole (every tick, frame and recorded sample) "
+        "and thin what is older to one in --thin: the nodes' sample parts, the bus log's "
+        "closed segments (periodic frames only; NMT, EMCY, SDO and heartbeats stay whole) "
+        "and the recording's finished parts, so that a day fills about 2 GB, not 19; the "
+        "summary still reads every tick as the run goes on. A run no longer than SPAN is "
+        "never thinned. SPAN: 15min (default), 1h, 900s; 'all': keep everything whole. A "
+        "thinned run rotates its bus log and recording every 5 min; retention.json says "
+        "what was thinned",
+    )
+    p.add_argument(
+        "--thin",
+        type=positive_int,
+        default=STRIDE,
+        metavar="N",
+        help=f"keep one row or frame in N of what is older than --keep-full (default {STRIDE}: "
+        "100 Hz of a 1 kHz rig; 1: keep everything)",
     )
     p.add_argument(
         "--part-rows",
@@ -134,14 +156,12 @@ def _run(args: argparse.Namespace) -> int:
 
     from canflock.cli.common import (
         UsageError,
-        bus_log_rotation,
         check_bus_url,
         check_output_dir,
         check_plugins,
         fail_usage,
     )
     from canflock.cli.extras import require
-    from canflock.nodes.buslog import BusLogError, log_format
     from canflock.rig import scenario_file
 
     console = Console(stderr=True)
@@ -167,16 +187,7 @@ def _run(args: argparse.Namespace) -> int:
             _check_view(args)
         if args.bus is not None:
             check_bus_url(args.bus)
-        bus_log = "." + args.bus_log_format.lstrip(".")
-        try:
-            log_format(f"bus{bus_log}")
-        except BusLogError as exc:
-            raise UsageError(f"--bus-log-format: {exc}") from None
-        bus_log_rotate = (
-            None
-            if args.bus_log_rotate == "auto"
-            else bus_log_rotation(args.bus_log_rotate, "--bus-log-rotate")
-        )
+        bus_log, bus_log_rotate, retention = _outputs(args)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run = args.out or Path("runs") / f"demo-{stamp}"
         check_output_dir(run, "--out")
@@ -203,10 +214,33 @@ def _run(args: argparse.Namespace) -> int:
             rig, data, run, args.bus, math.inf if forever else None, status=live.update,
             stop_flag=stop, zenoh=not args.no_zenoh, view=args.view,
             screenshot=not args.no_screenshot, launch=args.launch, bus_log=bus_log,
-            part_rows=args.part_rows, bus_log_rotate=bus_log_rotate,
+            part_rows=args.part_rows, bus_log_rotate=bus_log_rotate, retention=retention,
         )  # fmt: skip
     _print_summary(console, result)
     return result.exit_code
+
+
+def _outputs(args: argparse.Namespace) -> tuple[str, Any, Any]:
+    """The bus log's suffix and rotation (None: auto), and the retention; UsageError."""
+    from canflock.cli.common import UsageError, bus_log_rotation
+    from canflock.nodes.buslog import BusLogError, log_format
+    from canflock.nodes.retention import Retention, parse_keep_full
+
+    bus_log = "." + args.bus_log_format.lstrip(".")
+    try:
+        log_format(f"bus{bus_log}")
+    except BusLogError as exc:
+        raise UsageError(f"--bus-log-format: {exc}") from None
+    rotate = (
+        None
+        if args.bus_log_rotate == "auto"
+        else bus_log_rotation(args.bus_log_rotate, "--bus-log-rotate")
+    )
+    try:
+        retention = Retention(parse_keep_full(args.keep_full), args.thin)
+    except ValueError as exc:
+        raise UsageError(f"--keep-full: {exc}") from None
+    return bus_log, rotate, retention
 
 
 def duration_arg(text: str) -> float:
@@ -311,8 +345,24 @@ def _print_summary(console: object, result: object) -> None:
             f"bus: {bus['frames']} frames, load {100 * bus['load']:.1f} %, "
             f"{bus['error_frames']} error frames, {bus['lost_frames']} lost"
         )
+    kept = s.get("retention")
+    if kept:
+        console.print(_retention_line(kept))
     console.print(f"run folder: {result.run} ({_run_files(result)})")
     print("", file=sys.stderr)
+
+
+def _retention_line(kept: dict[str, Any]) -> str:
+    """What the retention thinned, in one line."""
+    done = []
+    for kind in ("samples", "bus_log", "recording"):
+        k = kept[kind]
+        if k["files"]:
+            mb = f"{k['bytes_before'] / 1e6:.0f} -> {k['bytes_after'] / 1e6:.0f} MB"
+            done.append(f"{kind.replace('_', ' ')} {k['files']} files {mb}")
+        if k["failed"]:
+            done.append(f"{kind.replace('_', ' ')} {k['failed']} not thinned")
+    return f"retention: {kept['kept']}: " + ("; ".join(done) or "nothing old enough yet")
 
 
 def _run_files(result: Any) -> str:

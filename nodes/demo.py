@@ -46,6 +46,8 @@ from canflock.nodes.buslog import (
 )
 from canflock.nodes.clock import Clock, WallClock
 from canflock.nodes.launch import Launcher, Mode, NodeProcess
+from canflock.nodes.retention import DEFAULT as DEFAULT_RETENTION
+from canflock.nodes.retention import ROTATE_S, Keeper, Retention
 from canflock.nodes.samples import PART_ROWS
 from canflock.nodes.supervisor import Supervisor, join_bus, zenoh_alive
 from canflock.protocol import ids
@@ -218,6 +220,11 @@ class DemoPlan:
     part_rows: int = PART_ROWS  # the nodes' samples go to parts of this many rows
     bus_log_rotate: Rotation = NEVER  # its segments bus-NNNN<bus_log>, when on
     split_s: float = 0.0  # the recording in parts demo-NNNN.rrd of this much bus time (0: one)
+    retention: Retention = DEFAULT_RETENTION  # what a long run keeps whole (nodes.retention)
+
+    @property
+    def thins(self) -> bool:
+        return self.retention.thins_run(self.duration_s)
 
     @property
     def hop(self) -> bool:
@@ -242,10 +249,13 @@ def plan_demo(
     part_rows: int = PART_ROWS,
     bus_log_rotate: Rotation | None = None,
     split_s: float | None = None,
+    retention: Retention | None = None,
 ) -> DemoPlan:
     """The plan of a run; ValueError for one that cannot work (BusLogError, a ValueError, for
-    a bus log format that cannot be written). ``bus_log_rotate`` None: ``long_run_rotation``;
-    ``split_s`` None: the recording splits as the bus log rotates by time (0: one file)."""
+    a bus log format that cannot be written). ``bus_log_rotate`` None: every ``ROTATE_S`` for
+    a run that ``retention`` thins, else ``long_run_rotation``; ``split_s`` None: the
+    recording splits as the bus log rotates by time (0: one file); ``retention`` None: the
+    default ``Retention()``."""
     log_format(f"bus{bus_log}")
     hop = rig.network.gateway_hop
     if hop and not (zenoh and bus_url is None):
@@ -255,11 +265,13 @@ def plan_demo(
     tag = f"demo-{os.getpid()}-{int(time.time() * 1000) % 100000}"
     url = bus_url or f"simbus:{tag}"
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
+    retention = DEFAULT_RETENTION if retention is None else retention
+    auto = Rotation(every_s=ROTATE_S) if retention.thins_run(duration) else None
+    auto = auto or long_run_rotation(duration)
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
-        duration, bus_log, part_rows,
-        long_run_rotation(duration) if bus_log_rotate is None else bus_log_rotate,
-        (long_run_rotation(duration).every_s or 0.0) if split_s is None else split_s,
+        duration, bus_log, part_rows, auto if bus_log_rotate is None else bus_log_rotate,
+        (auto.every_s or 0.0) if split_s is None else split_s, retention,
     )  # fmt: skip
 
 
@@ -281,6 +293,7 @@ def run_demo(
     part_rows: int = PART_ROWS,
     bus_log_rotate: Rotation | None = None,
     split_s: float | None = None,
+    retention: Retention | None = None,
 ) -> DemoResult:
     """Run the rig (see the module docstring). ``status(text)`` receives the live status line;
     ``stop_flag()`` ends the run early (Ctrl-C). With ``zenoh`` the bridge and the recorder run
@@ -291,11 +304,13 @@ def run_demo(
     ``bus_log``: the bus log's suffix, its format (bus.log.gz, gzip-compressed candump, by
     default); ``part_rows``: the rows of the nodes' sample parts; ``bus_log_rotate``: the bus
     log's rotation into segments (default: ``long_run_rotation``); ``split_s``: the
-    recording's parts (default: as the bus log's time rotation). ``duration_s`` inf: until
-    stopped."""
+    recording's parts (default: as the bus log's time rotation); ``retention``: what a long
+    run keeps whole (``canflock.nodes.retention``; default ``Retention()``). ``duration_s``
+    inf: until stopped."""
     plan = plan_demo(  # before anything
-        rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate, split_s
-    )
+        rig, run, bus_url, duration_s, zenoh, view, bus_log, part_rows, bus_log_rotate, split_s,
+        retention,
+    )  # fmt: skip
     launcher = Launcher(launch)  # a fork server imports while the run folder is made
     run.mkdir(parents=True, exist_ok=True)
     (run / "nodes").mkdir(exist_ok=True)
@@ -343,6 +358,7 @@ class Demo:
         self.result = DemoResult(1, plan.run, None)
         self.endpoint = ""
         self._sup: Supervisor | None = None
+        self.keeper: Keeper | None = None
 
     @property
     def sup(self) -> Supervisor:
@@ -469,6 +485,12 @@ class Demo:
         t_start = self.clock.now()
         (self.plan.run / "started").write_text(f"{bus_time(self.sup.bus):.6f}\n")
         p = self.plan
+        if p.thins:
+            self.keeper = Keeper(
+                p.run, p.rig, p.retention, ("bus", "bus-b") if p.hop else ("bus",),
+                p.run / "demo.rrd" if p.zenoh else None,
+            )  # fmt: skip
+            self.keeper.start()
         return RunContext(
             self.sup, self.children, self.services, p.run, p.rig, p.tag, p.url, self.logs, t_start
         )
@@ -501,6 +523,8 @@ class Demo:
         for c in self.children:
             if c.exit_code is None and c.proc.poll() is not None:
                 c.exit_code = c.proc.returncode
+                if self.keeper is not None:
+                    self.keeper.ended(c.name)
 
     def status_line(self, elapsed: float) -> str:
         children, sup = self.children, self.sup
@@ -529,6 +553,10 @@ class Demo:
             code = self.services.stop(name, timeout=20.0)
             if code not in (None, 0) and name not in result.dead:
                 result.dead[name] = f"exited with code {code}"
+        if self.keeper is not None:
+            self.keeper.stop()
+            if self.keeper.error:
+                result.warnings.append(f"retention stopped thinning: {self.keeper.error}")
         if screenshot and recorded(run / "demo.rrd"):
             self._screenshot()
         self._summarize(ran)
@@ -574,7 +602,13 @@ class Demo:
                 if self.status:
                     self.status(f"summary: {done}/{windows} windows of the run read")
 
-            summary = summarize_run(run, self.plan.rig, result.dead, ran, progress=progress)
+            keeper = self.keeper if self.keeper is not None and not self.keeper.error else None
+            summary = summarize_run(
+                run, self.plan.rig, result.dead, ran, progress=progress,
+                live=keeper.live if keeper is not None else None,
+            )  # fmt: skip
+            if self.keeper is not None:
+                summary["retention"] = self.keeper.report()
             summary["emcy"] = result.emcy
             summary["emcy_total"] = result.emcy_total
             summary["missed_start"] = result.missed_start

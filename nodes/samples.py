@@ -16,11 +16,15 @@ each part is a file of its own covering a span of the run, whole or absent.
 - A part that cannot be written (a full disk) is counted and said once; the node runs on
   (``SampleSink.stats``).
 - Readers (``read_samples``, ``iter_parts``) take the parts in order as one table, and a run
-  folder from before the parts (``nodes/<name>.npz``) too.
+  folder from before the parts (``nodes/<name>.npz``) too; ``PartReader`` takes them as they
+  land, while the node runs.
+- A long run's older parts are thinned (``thin_part``, by ``canflock.nodes.retention``): every
+  table keeps one row in ``stride``, and the part gains the constant ``stride``.
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import re
 import threading
@@ -65,11 +69,7 @@ def iter_parts(nodes_dir: Path, name: str) -> Iterator[dict[str, np.ndarray]]:
     if not parts and single.exists():
         parts = [single]
     for p in parts:
-        try:
-            with np.load(p) as z:
-                yield {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError) as exc:
-            raise SamplesError(f"{p}: not a whole sample part ({exc})") from exc
+        yield _load(p)
 
 
 class SamplesError(Exception):
@@ -105,6 +105,92 @@ def sample_names(nodes_dir: Path) -> list[str]:
     names = {p.stem for p in nodes_dir.glob("*.npz")}
     names |= {p.name for p in nodes_dir.iterdir() if p.is_dir() and part_files(nodes_dir, p.name)}
     return sorted(names)
+
+
+class PartReader:
+    """Node ``name``'s parts one at a time, in order, as they land while it runs (a part is
+    renamed into place whole, so one that exists can be read) or as a finished run left them.
+
+    ``next()`` gives the next part, or None when it is not there (yet): a part missing while a
+    later one exists could not be written (a full disk) and is passed over. A run folder from
+    before the parts gives its ``nodes/<name>.npz`` once. ``loaded`` counts the parts read,
+    ``paths`` their files, ``ends`` the time of each one's last row (``sample_t``/``ref_t``;
+    NaN: none)."""
+
+    def __init__(self, nodes_dir: Path, name: str) -> None:
+        self.nodes_dir, self.name = nodes_dir, name
+        self.folder = nodes_dir / name
+        self.index = 0  # the next part's number
+        self.loaded = 0
+        self.paths: list[Path] = []
+        self.ends: list[float] = []
+        self._single = False
+
+    def next(self) -> dict[str, np.ndarray] | None:
+        path = self.folder / part_name(self.index)
+        if not path.exists():
+            found = self._after_a_gap()
+            if found is None:
+                return None
+            path = found
+        part = _load(path)
+        self.index = _index(path) + 1
+        self.loaded += 1
+        self.paths.append(path)
+        t = part.get("sample_t", part.get("ref_t", np.empty(0)))
+        self.ends.append(float(t[-1]) if t.size else math.nan)
+        return part
+
+    def _after_a_gap(self) -> Path | None:
+        """The first part after the missing one, or the old single .npz, or None."""
+        later = [p for p in part_files(self.nodes_dir, self.name) if _index(p) > self.index]
+        if later:
+            return later[0]
+        single = self.nodes_dir / f"{self.name}.npz"
+        if self.index == 0 and not self._single and single.exists():
+            self._single = True
+            return single
+        return None
+
+
+def _index(path: Path) -> int:
+    """A part's number (the old single .npz: a number after every part's)."""
+    m = _PART.fullmatch(path.name)
+    return int(m.group(1)) if m else 1 << 62
+
+
+def _load(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise SamplesError(f"{path}: not a whole sample part ({exc})") from exc
+
+
+def thin_part(path: Path, stride: int) -> tuple[int, int]:
+    """Thin the part at ``path`` in place, atomically: every table keeps its rows 0, stride,
+    2 stride, ...; the constants stay and ``stride`` is added (a part thinned already is
+    thinned again only by what its stride does not cover). (rows before, rows after), summed
+    over the tables; SamplesError for a part that does not read whole."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1 (got {stride})")
+    part = _load(path)
+    done = int(part["stride"]) if "stride" in part else 1
+    step = max(1, stride // done)
+    rows = [k for k in part if is_rows(k)]
+    before = sum(part[k].size for k in rows)
+    if step == 1:
+        return before, before
+    tables: dict[str, list[str]] = {}
+    for k in rows:  # sample_t, sample_u, ... and rx_counter, ...: each table on its own
+        tables.setdefault(k.split("_", 1)[0], []).append(k)
+    out = dict(part)
+    for keys in tables.values():
+        for k in keys:
+            out[k] = part[k][::step]
+    out["stride"] = np.array(done * step)
+    runfolder.save_npz(path, out, sync=False)
+    return before, sum(out[k].size for k in rows)
 
 
 class SampleSink:

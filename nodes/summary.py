@@ -22,7 +22,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 
@@ -34,9 +34,11 @@ from canflock.control.metrics import (
     summarize,
     sync_errors,
 )
-from canflock.control.simulate import Trajectory, simulate
-from canflock.nodes.samples import has_samples, iter_parts, part_files, read_samples
+from canflock.nodes.samples import PartReader, has_samples, part_files, read_samples
 from canflock.rig.rig import Rig
+
+if TYPE_CHECKING:
+    from canflock.control.simulate import Trajectory
 
 #: the summary reads a run in windows of this many seconds (and gives J per window)
 WINDOW_S = 300.0
@@ -109,10 +111,11 @@ def summarize_run(
     duration_s: float,
     window_s: float = WINDOW_S,
     progress: Callable[[int, int], object] | None = None,
+    live: LiveSummary | None = None,
 ) -> dict[str, Any]:
     """The summary of the run folder ``run`` (see the module docstring); ``window_s``: how
     much of it is read at a time; ``progress(done, windows)`` after each window of a run
-    read in windows."""
+    read in windows; ``live``: what was folded of it while it ran (its window_s is used)."""
     nodes = run / "nodes"
     s = rig.scenario
     names = [f"motor-{i}" for i in range(1, s.n + 1)]
@@ -123,7 +126,7 @@ def summarize_run(
         "duration_s": duration_s,
     }
     ends = {name: _end(nodes, name) for name in ("leader", *names)}
-    per_window = max(1, round(window_s / s.dt))
+    per_window = live.per_window if live is not None else max(1, round(window_s / s.dt))
     span = max((e for e in ends.values() if e is not None), default=0.0)
     if round(span / s.dt) + 1 <= per_window:
         metrics, latency = _whole(nodes, names, rig)
@@ -131,7 +134,8 @@ def summarize_run(
         motor_ends = [ends[name] for name in names]
         common = None if None in motor_ends or ends["leader"] is None else min(motor_ends)  # type: ignore[type-var]
         steps = round(common / s.dt) + 1 if common is not None else 0
-        metrics, latency = _windowed(nodes, names, rig, steps, per_window, progress)
+        live = live or LiveSummary(nodes, rig, window_s)
+        metrics, latency = live.finish(steps, progress)
     out["metrics"] = metrics
     out["latency_s"] = latency
     out["nodes"] = {name: _stats(nodes, name) for name in ("leader", *names)}
@@ -166,6 +170,8 @@ def _last_parts(nodes: Path, name: str) -> list[dict[str, np.ndarray]]:
 
 
 def _lockstep(rig: Rig, horizon: float, cfg: MetricsConfig) -> Trajectory:
+    from canflock.control.simulate import simulate  # numba: only for the end of a run
+
     s = rig.scenario
     return simulate(s.replace(duration_s=max(horizon, s.dt), metrics=cfg))
 
@@ -229,24 +235,23 @@ def _window(
 class _Series:
     """One node's samples part by part, as windows of its rows around given times."""
 
-    def __init__(self, nodes: Path, name: str, t_key: str, keys: tuple[str, ...]) -> None:
-        self._parts = iter_parts(nodes, name)
+    def __init__(self, reader: PartReader, t_key: str, keys: tuple[str, ...]) -> None:
+        self.reader = reader
         self.t_key, self.keys = t_key, keys
         self.t = np.empty(0)
         self.cols = {k: np.empty(0) for k in keys}
-        self._more = True
 
-    def covering(self, t_hi: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The rows held, read on until one lies beyond ``t_hi`` (or the parts end)."""
-        while self._more and (not self.t.size or self.t[-1] <= t_hi):
-            part = next(self._parts, None)
+    def covering(self, t_hi: float, final: bool = True) -> bool:
+        """Read on until a row held lies beyond ``t_hi``: True then, or when the parts end
+        (``final``: the run is over); False when a live run's parts so far end before."""
+        while not self.t.size or self.t[-1] <= t_hi:
+            part = self.reader.next()
             if part is None:
-                self._more = False
-                break
+                return final
             self.t = np.concatenate((self.t, part[self.t_key]))
             for k in self.keys:
                 self.cols[k] = np.concatenate((self.cols[k], part[k]))
-        return self.t, self.cols
+        return True
 
     def forget_before(self, t_lo: float) -> None:
         """Drop the rows before ``t_lo``, keeping the last one at or before it (for holds
@@ -256,50 +261,130 @@ class _Series:
         self.cols = {c: v[k:] for c, v in self.cols.items()}
 
 
-def _windowed(
-    nodes: Path,
-    names: list[str],
-    rig: Rig,
-    steps: int,
-    per_window: int,
-    progress: Callable[[int, int], object] | None = None,
-) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """Metrics and latencies of a run read window by window (bounded memory); ``steps``: the
-    common grid's length (0: a node left no samples, no metrics)."""
-    s = rig.scenario
-    latency: dict[str, Any] = {}
-    if has_samples(nodes, "leader"):
-        latency = {n: _latency_stream(nodes, n) for n in names if has_samples(nodes, n)}
-    if not steps:
-        return None, latency
-    leader = _Series(nodes, "leader", "ref_t", ("ref_theta",))
-    motors = [_Series(nodes, name, "sample_t", ("sample_theta", "sample_u")) for name in names]
-    horizon = min((steps - 1) * s.dt, s.metrics.horizon_s or math.inf)
-    last = math.floor(horizon / s.dt * (1 + 1e-12))  # the last grid sample within it
-    cfg = replace(s.metrics, horizon_s=horizon)
-    compared = replace(cfg, horizon_s=min(horizon, LOCKSTEP_MAX_S))
-    whole, part = SummaryStream(cfg), SummaryStream(compared)
-    lock = _lockstep(rig, compared.horizon_s or horizon, compared)
-    windows = []
-    for k0 in range(0, last + 1, per_window):
-        k1 = min(last, k0 + per_window - 1)
-        t = np.arange(k0, k1 + 1) * s.dt
-        theta, u = np.empty((s.n + 1, t.size)), np.empty((s.n, t.size))
-        lt, lc = leader.covering(float(t[-1]))
-        theta[0] = np.interp(t, lt, lc["ref_theta"])
-        for i, m in enumerate(motors, start=1):
-            mt, mc = m.covering(float(t[-1]))
-            theta[i] = np.interp(t, mt, mc["sample_theta"])
-            u[i - 1] = _hold(t, mt, mc["sample_u"])
-        before = whole.J_so_far
-        whole.add(t, theta, u)
-        part.add(t, theta, u)
-        windows.append(_window(k0, k1, s.dt, whole.J_so_far - before, lock, cfg))
-        if progress is not None:
-            progress(len(windows), -(-(last + 1) // per_window))
-        for series in (leader, *motors):
-            series.forget_before(float(t[-1]))
-    return _metrics(whole.result(), lock.summary(), part.result().J, windows), latency
+class LiveSummary:
+    """The summary of a run read window by window, in bounded memory, while it runs or after.
+
+    ``advance()`` folds every window of ``window_s`` that all the nodes' parts so far cover,
+    and every motor part whose leader frames have landed into the latency histograms; the
+    demo calls it as the run goes on (``canflock.nodes.retention``), so that a part can be
+    thinned once read. ``finish(steps)`` folds the rest once the run is over: the result is
+    the one of reading the finished run window by window (``summarize_run``). ``consumed``
+    says which parts every reader has read."""
+
+    def __init__(self, nodes: Path, rig: Rig, window_s: float = WINDOW_S) -> None:
+        s = rig.scenario
+        self.nodes, self.rig = nodes, rig
+        self.names = [f"motor-{i}" for i in range(1, s.n + 1)]
+        self.per_window = max(1, round(window_s / s.dt))
+        self.readers: dict[str, list[PartReader]] = {}
+        self.leader = _Series(self._reader("leader"), "ref_t", ("ref_theta",))
+        self.motors = [
+            _Series(self._reader(name), "sample_t", ("sample_theta", "sample_u"))
+            for name in self.names
+        ]
+        self.latency = {
+            name: _LatencyStream(self._reader(name), self._reader("leader")) for name in self.names
+        }
+        cap = s.metrics.horizon_s
+        self.whole = SummaryStream(replace(s.metrics, horizon_s=cap))
+        self.part = SummaryStream(
+            replace(s.metrics, horizon_s=min(cap or math.inf, LOCKSTEP_MAX_S))
+        )
+        self.windows: list[tuple[int, int, float]] = []  # grid k0, k1 and the demo's J
+        self.k0 = 0
+        self.folded_s = -math.inf  # the time of the last grid sample folded
+        self._ended: dict[str, float] = {}  # nodes that stopped: the time of their last row
+
+    def _reader(self, name: str) -> PartReader:
+        reader = PartReader(self.nodes, name)
+        self.readers.setdefault(name, []).append(reader)
+        return reader
+
+    def ended(self, name: str) -> None:
+        """Node ``name`` stopped: its parts end where they end (the run goes on)."""
+        end = _end(self.nodes, name)
+        self._ended[name] = end if end is not None else -math.inf
+
+    def consumed(self, name: str) -> list[tuple[Path, float]]:
+        """The parts of ``name`` every reader has read: (file, time of its last row)."""
+        readers = self.readers.get(name, [])
+        if not readers:
+            return []
+        n = min(r.loaded for r in readers)
+        return list(zip(readers[0].paths[:n], readers[0].ends[:n], strict=True))
+
+    def advance(
+        self,
+        final: bool = False,
+        last: int | None = None,
+        progress: Callable[[], object] | None = None,
+    ) -> None:
+        """Fold the windows the parts so far cover (``final``: up to grid sample ``last``)
+        and the latencies of the motor parts so far."""
+        s = self.rig.scenario
+        cap = s.metrics.horizon_s
+        if last is not None:
+            limit: float = last
+        else:
+            limit = math.floor(cap / s.dt * (1 + 1e-12)) if cap else math.inf
+            for name, end in self._ended.items():  # the run's common end is before
+                if name != "leader":
+                    limit = min(limit, round(end / s.dt) if math.isfinite(end) else -1)
+        while self.k0 <= limit:
+            k1 = int(min(limit, self.k0 + self.per_window - 1))
+            if not final and k1 < self.k0 + self.per_window - 1:
+                break  # cut by the horizon: the end of the run folds it
+            t = np.arange(self.k0, k1 + 1) * s.dt
+            series = (self.leader, *self.motors)
+            ends = self._ended
+            if not all([x.covering(t[-1], final or x.reader.name in ends) for x in series]):
+                break
+            self.windows.append((self.k0, k1, self._fold(t)))
+            self.k0, self.folded_s = k1 + 1, float(t[-1])
+            if progress is not None:
+                progress()
+        for name, stream in self.latency.items():
+            stream.advance(final or name in self._ended or "leader" in self._ended)
+
+    def _fold(self, t: np.ndarray) -> float:
+        """Fold the grid samples at ``t``; the demo's J over them."""
+        n = self.rig.scenario.n
+        theta, u = np.empty((n + 1, t.size)), np.empty((n, t.size))
+        theta[0] = np.interp(t, self.leader.t, self.leader.cols["ref_theta"])
+        for i, m in enumerate(self.motors, start=1):
+            theta[i] = np.interp(t, m.t, m.cols["sample_theta"])
+            u[i - 1] = _hold(t, m.t, m.cols["sample_u"])
+        before = self.whole.J_so_far
+        self.whole.add(t, theta, u)
+        self.part.add(t, theta, u)
+        for x in (self.leader, *self.motors):
+            x.forget_before(float(t[-1]))
+        return self.whole.J_so_far - before
+
+    def finish(
+        self, steps: int, progress: Callable[[int, int], object] | None = None
+    ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+        """Metrics and latencies of the finished run; ``steps``: the common grid's length
+        (0: a node left no samples, no metrics)."""
+        s, nodes = self.rig.scenario, self.nodes
+        latency: dict[str, Any] = {}
+        if has_samples(nodes, "leader"):
+            for name, stream in self.latency.items():
+                stream.advance(final=True)
+                if has_samples(nodes, name):
+                    latency[name] = stream.result()
+        if not steps:
+            return None, latency
+        horizon = min((steps - 1) * s.dt, s.metrics.horizon_s or math.inf)
+        last = math.floor(horizon / s.dt * (1 + 1e-12))  # the last grid sample within it
+        cfg = replace(s.metrics, horizon_s=horizon)
+        compared = replace(cfg, horizon_s=min(horizon, LOCKSTEP_MAX_S))
+        lock = _lockstep(self.rig, compared.horizon_s or horizon, compared)
+        total = -(-(last + 1) // self.per_window)
+        tick = None if progress is None else (lambda: progress(len(self.windows), total))
+        self.advance(final=True, last=last, progress=tick)
+        windows = [_window(k0, k1, s.dt, J, lock, cfg) for k0, k1, J in self.windows]
+        return _metrics(self.whole.result(), lock.summary(), self.part.result().J, windows), latency
 
 
 class Histogram:
@@ -340,25 +425,47 @@ class Histogram:
         }
 
 
-def _latency_stream(nodes: Path, name: str) -> dict[str, Any]:
+class _LatencyStream:
     """A motor's reference latency and age at use, its parts and the leader's streamed: the
     leader's frames are held from the motor's latest receive on, with the latest send time
     of each counter before them (which is all ``join_latency`` needs of them)."""
-    lat, age = Histogram(), Histogram()
-    leader = _Series(nodes, "leader", "ref_sent_at", ("ref_counter",))
-    before = np.full(256, np.nan)  # per 8-bit counter: its latest send before the rows held
-    for part in iter_parts(nodes, name):
-        age.add(part["sample_ref_age"])
-        rt = part["rx_rx_timestamp"]
-        if not rt.size:
-            continue
-        st, sc = leader.covering(float(rt[-1]))
-        got = join_latency({"ref_sent_at": st, "ref_counter": sc["ref_counter"]}, part, True)
+
+    def __init__(self, motor: PartReader, leader: PartReader) -> None:
+        self.lat, self.age = Histogram(), Histogram()
+        self.motor = motor
+        self.leader = _Series(leader, "ref_sent_at", ("ref_counter",))
+        self.before = np.full(256, np.nan)  # per 8-bit counter: its latest send before
+        self._pending: dict[str, np.ndarray] | None = None  # read, its leader frames not in
+
+    def advance(self, final: bool) -> None:
+        """Join the motor's parts so far (``final``: all of them)."""
+        while True:
+            part = self._pending if self._pending is not None else self.motor.next()
+            if part is None:
+                return
+            rt = part["rx_rx_timestamp"]
+            if rt.size and not self.leader.covering(float(rt[-1]), final):
+                self._pending = part
+                return
+            self._pending = None
+            self.age.add(part["sample_ref_age"])
+            if rt.size:
+                self._join(part, rt)
+
+    def _join(self, part: dict[str, np.ndarray], rt: np.ndarray) -> None:
+        st, sc = self.leader.t, self.leader.cols["ref_counter"]
+        got = join_latency({"ref_sent_at": st, "ref_counter": sc}, part, True)
         miss = ~np.isfinite(got)
-        sent = before[part["rx_counter"][miss].astype(np.int64) & 0xFF]
+        sent = self.before[part["rx_counter"][miss].astype(np.int64) & 0xFF]
         got[miss] = np.where(sent <= rt[miss], rt[miss] - sent, np.nan)
-        lat.add(got)
+        self.lat.add(got)
         k = max(0, int(np.searchsorted(st, rt[-1], side="right")) - 1)
-        np.fmax.at(before, sc["ref_counter"][:k].astype(np.int64) & 0xFF, st[:k])
-        leader.forget_before(float(rt[-1]))
-    return {"reference": lat.summary(), "age_at_use": age.summary(), "resolution": "0.1 %"}
+        np.fmax.at(self.before, sc[:k].astype(np.int64) & 0xFF, st[:k])
+        self.leader.forget_before(float(rt[-1]))
+
+    def result(self) -> dict[str, Any]:
+        return {
+            "reference": self.lat.summary(),
+            "age_at_use": self.age.summary(),
+            "resolution": "0.1 %",
+        }

@@ -18,7 +18,8 @@ from canflock.studies.experiments import report as report_module
 from tests.recording import rig as fake_rig
 
 STABLE = {
-    "DemoResult", "Loaded", "Recording", "RecordingError", "Rig", "RunData", "Scenario",
+    "DemoResult", "Loaded", "Recording", "RecordingError", "Retention", "Rig", "RunData",
+    "Scenario",
     "ScenarioFileError", "SweepError", "Trajectory",
     "iter_samples", "load", "read_recording", "read_run", "run_rig", "run_sweep", "simulate",
 }  # fmt: skip

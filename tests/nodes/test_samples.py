@@ -180,7 +180,7 @@ def test_after_a_kill_9_every_part_is_whole_and_none_is_missing_before_the_last(
 # --- the summary reads parts as one run, window by window ------------------------------------
 
 
-def _fake_run(tmp_path: Path, rows: int) -> tuple[Path, object]:
+def fake_run(tmp_path: Path, rows: int) -> tuple[Path, object]:
     """A run folder as a demo leaves it, from the lockstep simulator's trajectory sampled
     with jitter, each node's rows in parts of ``rows``; its rig."""
     rig = sf.load_rig("set-a", ["scenario.duration_s=3.0"])
@@ -222,6 +222,8 @@ def _fake_run(tmp_path: Path, rows: int) -> tuple[Path, object]:
             if name != "leader":
                 r0, r1 = rx_cuts[j], rx_cuts[j + 1]
                 part |= {c: v[r0:r1] for c, v in table.items() if c.startswith("rx_")}
+            while sink.parts - sink.written > 2:  # a fast writer, not a stalled disk
+                time.sleep(0.001)
             sink.submit(part | {"t0": np.array([base])})
         sink.close()
         (nodes / f"{name}.json").write_text(json.dumps({"name": name}))
@@ -231,7 +233,7 @@ def _fake_run(tmp_path: Path, rows: int) -> tuple[Path, object]:
 def test_the_summary_of_a_run_read_in_windows_is_the_summary_of_it_read_whole(
     tmp_path: Path,
 ) -> None:
-    run, rig = _fake_run(tmp_path, rows=700)
+    run, rig = fake_run(tmp_path, rows=700)
     whole = summarize_run(run, rig, {}, 3.0)  # 3 s: read whole
     calls: list[tuple[int, int]] = []
     windowed = summarize_run(run, rig, {}, 3.0, 0.4, lambda k, n: calls.append((k, n)))
@@ -263,7 +265,7 @@ def test_the_summary_of_a_run_read_in_windows_is_the_summary_of_it_read_whole(
 
 
 def test_the_windowed_summary_says_when_a_node_left_no_samples(tmp_path: Path) -> None:
-    run, rig = _fake_run(tmp_path, rows=700)
+    run, rig = fake_run(tmp_path, rows=700)
     for p in part_files(run / "nodes", "motor-2"):
         p.unlink()
     got = summarize_run(run, rig, {"motor-2": "killed"}, 3.0, window_s=0.4)
