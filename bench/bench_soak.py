@@ -7,7 +7,12 @@ recorder) for --minutes and, every --every seconds, reads each process's residen
 - per process: RSS at the first sample after --settle seconds, at the end, and the slope of a
   least-squares line through the samples after --settle, in MB per hour (target <= 1 MB/h);
 - disk per hour by kind (bus log, node samples, recording, other), and in all (target
-  <= 300 MB/h with the defaults);
+  <= 300 MB/h with the defaults): over the whole run, and the growth once the span the
+  retention keeps whole is full (``canflock.nodes.retention``: from --keep-full plus one
+  rotation on, older data is thinned as new data comes), with the day it projects;
+- the RSS samples themselves, to a CSV file (--rss-csv; in the kept run folder by default),
+  and the slope over the second half of the run beside the whole: a leak keeps its slope, an
+  allocator settling does not;
 - J per --window seconds of the run against the lockstep simulator's J over the same window
   (the same scenario, the same duration): each window's ratio, and their spread;
 - the nodes' overruns (from their statistics).
@@ -79,16 +84,37 @@ def slope_mb_per_h(t_s: list[float], mb: list[float]) -> float:
     return float(a * 3600.0)
 
 
-def windows_j(run: Path, window_s: float) -> list[tuple[float, float | None, float | None]]:
-    """(start s, J of the run's window, J of the lockstep run's window) per window: the
-    run's summary read in windows of window_s (``canflock.nodes.summary``, bounded memory)."""
-    from canflock.nodes.summary import summarize_run
+def windows_j(
+    run: Path, window_s: float
+) -> tuple[float, list[tuple[float, float | None, float | None]]]:
+    """The window (s) and (start s, J of the run's window, J of the lockstep run's window)
+    per window. A run the retention thinned: the demo's own summary, read as it ran
+    (windows of ``summary.WINDOW_S``); else the run folder read again in windows of
+    window_s (``canflock.nodes.summary``, bounded memory)."""
+    from canflock.nodes.summary import WINDOW_S, summarize_run
     from canflock.rig.scenario_file import load_rig
 
-    rig = load_rig(str(run / "scenario.toml"))
-    summary = summarize_run(run, rig, {}, math.nan, window_s=window_s)
+    kept = run / "retention.json"
+    if kept.exists() and json.loads(kept.read_text())["samples"]["files"]:
+        summary = json.loads((run / "summary.json").read_text())
+        window_s = WINDOW_S
+    else:
+        rig = load_rig(str(run / "scenario.toml"))
+        summary = summarize_run(run, rig, {}, math.nan, window_s=window_s)
     windows = (summary["metrics"] or {}).get("windows", [])
-    return [(w["t0_s"], w["J"], w["J_lockstep"]) for w in windows]
+    return window_s, [(w["t0_s"], w["J"], w["J_lockstep"]) for w in windows]
+
+
+def growth(disk: list[tuple[float, dict[str, int]]], after_s: float) -> dict[str, float]:
+    """MB per hour by kind (and "all") over the samples after ``after_s`` (least squares);
+    nan with fewer than 3."""
+    late = [(t, d) for t, d in disk if t >= after_s]
+    if len(late) < 3:
+        return dict.fromkeys((*KINDS, "all"), math.nan)
+    ts = [t for t, _ in late]
+    out = {k: slope_mb_per_h(ts, [d[k] / 1e6 for _, d in late]) for k in KINDS}
+    out["all"] = slope_mb_per_h(ts, [sum(d.values()) / 1e6 for _, d in late])
+    return out
 
 
 def main() -> int:
@@ -99,12 +125,16 @@ def main() -> int:
     ap.add_argument("--settle", type=float, default=60.0, help="slope from here on, s (60)")
     ap.add_argument("--followers", type=int, default=4, help="followers (default 4)")
     ap.add_argument("--keep", type=Path, help="keep the run folder here")
+    ap.add_argument("--rss-csv", type=Path, help="the RSS samples (default: beside the run "
+                    "folder kept with --keep, else none)")  # fmt: skip
+    ap.add_argument("--demo-arg", action="append", default=[], metavar="ARG",
+                    help="one more argument for canflock demo (repeat), e.g. --demo-arg=--keep-full=all")  # fmt: skip
     args = ap.parse_args()
     seconds = args.minutes * 60.0
     tmp = Path(tempfile.mkdtemp(prefix="canflock-soak-"))
     run = args.keep or tmp / "run"
     cmd = [*CLI, "demo", "--duration", f"{seconds:g}", "--followers", str(args.followers),
-           "--out", str(run)]  # fmt: skip
+           "--out", str(run), *args.demo_arg]  # fmt: skip
     print(f"soak: {' '.join(cmd[2:])} ({args.minutes:g} min)", flush=True)
     log = (tmp / "demo.log").open("wb")
     demo = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
@@ -143,19 +173,61 @@ def main() -> int:
         f"\nRSS per process (MB): at {args.settle:g} s, at the end, the change between them "
         f"(target <= 10 MB), the slope after {args.settle:g} s (target <= 1 MB/h):"
     )
-    print(f"{'process':<12} {'at settle':>10} {'at end':>8} {'change':>8} {'MB/h':>8}")
+    print(
+        f"{'process':<12} {'at settle':>10} {'at end':>8} {'change':>8} {'MB/h':>8} {'2nd half':>9}"
+    )
     for name, (ts, ms) in sorted(samples.items()):
         keep = [k for k, t in enumerate(ts) if t >= args.settle]
         first = ms[keep[0]] if keep else math.nan
         slope = slope_mb_per_h([ts[k] for k in keep], [ms[k] for k in keep])
-        print(f"{name:<12} {first:10.1f} {ms[-1]:8.1f} {ms[-1] - first:8.1f} {slope:8.2f}")
+        late = [k for k, t in enumerate(ts) if t >= ts[-1] / 2]
+        slope2 = slope_mb_per_h([ts[k] for k in late], [ms[k] for k in late])
+        print(
+            f"{name:<12} {first:10.1f} {ms[-1]:8.1f} {ms[-1] - first:8.1f} {slope:8.2f} "
+            f"{slope2:9.2f}"
+        )
+    csv = args.rss_csv or (args.keep.with_name(args.keep.name + "-rss.csv") if args.keep else None)
+    if csv is not None:
+        lines = ["process,t_s,rss_mb"]
+        lines += [
+            f"{n},{t:.1f},{m:.2f}"
+            for n, (ts, ms) in sorted(samples.items())
+            for t, m in zip(ts, ms, strict=True)
+        ]
+        csv.write_text("\n".join(lines) + "\n")
+        print(f"RSS samples: {csv}")
     final = disk_by_kind(run)
     print("\ndisk per hour by kind (target <= 300 MB/h in all):")
-    for k in KINDS:
-        print(f"  {k:<13} {final[k] / 1e6 / ran_h:9.1f} MB/h   ({final[k] / 1e6:.1f} MB)")
-    print(f"  {'all':<13} {sum(final.values()) / 1e6 / ran_h:9.1f} MB/h")
-    rows = windows_j(run, args.window)
-    print(f"\nJ per {args.window:g} s window against the lockstep run:")
+    kept = (
+        json.loads((run / "retention.json").read_text())
+        if (run / "retention.json").exists()
+        else None
+    )
+    full = (kept or {}).get("full_s")
+    after = (full or math.inf) + 300.0 + 30.0  # the span kept whole, one rotation, a pass
+    late = growth(disk, after)
+    head = f"  {'':<13} {'whole run':>14}" + (
+        f"   {f'after {after / 60:.1f} min':>16}" if full else ""
+    )
+    print(head)
+    for k in (*KINDS, "all"):
+        size = sum(final.values()) if k == "all" else final[k]
+        row = f"  {k:<13} {size / 1e6 / ran_h:9.1f} MB/h"
+        if full:
+            row += f"   {late[k]:11.1f} MB/h"
+        print(row + (f"   ({size / 1e6:.1f} MB)"))
+    if kept is not None:
+        print(f"  retention: {kept['kept']}; thinned: " + ", ".join(
+            f"{k} {kept[k]['files']} files {kept[k]['bytes_before'] / 1e6:.0f} -> "
+            f"{kept[k]['bytes_after'] / 1e6:.0f} MB" for k in ("samples", "bus_log", "recording")
+        ))  # fmt: skip
+        if full and math.isfinite(late["all"]):
+            at = [d for t, d in disk if t >= after]
+            base = sum(at[0].values()) / 1e6 if at else math.nan
+            day = base + late["all"] * (24.0 - after / 3600.0)
+            print(f"  a day at this growth: {day / 1e3:.1f} GB ({day / 24:.0f} MB/h on average)")
+    window, rows = windows_j(run, args.window)
+    print(f"\nJ per {window:g} s window against the lockstep run:")
     ratios = []
     for a, j_run, j_lock in rows:
         if j_run is None or not j_lock:

@@ -166,7 +166,8 @@ class Keeper:
         from canflock.nodes.summary import WINDOW_S, LiveSummary
 
         self.run, self.retention, self.wall = run, retention, wall
-        self.live: LiveSummary = LiveSummary(run / "nodes", rig, window_s or WINDOW_S)
+        window = window_s or min(WINDOW_S, retention.full_s)  # a short span: short windows
+        self.live: LiveSummary = LiveSummary(run / "nodes", rig, window)
         self.bus_stems, self.recording = tuple(bus_stems), recording
         self.kinds = {"samples": _Kind(), "bus_log": _Kind(), "recording": _Kind()}
         self.thinned_parts: dict[str, int] = {}  # per node: how many of its parts were read

@@ -9,7 +9,8 @@ Tests marked ``netns`` (root, network namespaces: the multi-host rig) run only w
 for, with ``-m netns`` (``./dev test-host``, which CI runs); so do the tests marked
 ``campaign`` (the fault campaign on the real rig, a heavy part: ``-m campaign``, which CI runs
 beside the whole campaign) and ``notebook`` (the example notebooks executed: ``-m notebook``;
-``./dev notebook``, which CI runs, executes them the same way).
+``./dev notebook``, which CI runs, executes them the same way) and ``long`` (a minute or more
+of the rig each: ``-m long``, ``./dev test-long``, which CI runs).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ _WHY = {
     "`./dev test-host` runs them",
     "campaign": "fault-campaign tests deselected: they run the campaign on the real rig; "
     "`pytest -m campaign` runs them (CI does, beside `canflock faults`)",
+    "long": "long rig tests deselected: a minute or more of the rig each; "
+    "`./dev test-long` runs them (CI does)",
     "notebook": "notebook tests deselected: they execute the example notebooks; "
     "`./dev notebook` (CI) or `pytest -m notebook` runs them",
 }
@@ -51,7 +54,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         _deselect(config, items, "vcan")
     if not vulkan.available():
         _deselect(config, items, "viewer")
-    for marker in ("netns", "campaign", "notebook"):  # only when asked for (-m netns, ...)
+    for marker in ("netns", "campaign", "notebook", "long"):  # only when asked for (-m netns, ...)
         if marker not in (config.getoption("markexpr") or ""):
             _deselect(config, items, marker)
 
