@@ -102,9 +102,10 @@ def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
         "--bus-log-rotate",
         default="auto",
         metavar="SPEC",
-        help="the bus log in segments bus-NNNN.SUFFIX (default auto: every hour of bus time "
-        "for a run longer than an hour or --duration forever, else one file; 'off': one "
-        f"file): {ROTATE_HELP}",
+        help="the bus log in segments bus-NNNN.SUFFIX, and the recording in parts "
+        "demo-NNNN.rrd as often by time (default auto: every 5 min of bus time for a run "
+        "longer than --keep-full or --duration forever; with --keep-full all, every hour for "
+        f"a run longer than an hour; else one file; 'off': one file): {ROTATE_HELP}",
     )
     p.add_argument(
         "--keep-full",
