@@ -15,6 +15,9 @@ before the frame set was CANopen's)::
     0x480 + n    StateFD_n (TPDO4, CAN FD)
     0x580 + n    SDO server -> client          0x600 + n    SDO client -> server (motors)
     0x700 + n    Heartbeat (every node: one byte, its NMT state)
+
+The Reference, State, StateAux and StateFD are the periodic process data (``is_periodic``):
+what a bus log's thinning keeps one in ``stride`` of; every other frame is an event.
 """
 
 from __future__ import annotations
@@ -212,6 +215,22 @@ def classify(arbitration_id: int) -> tuple[FrameKind, int | None]:
         if kind is not None:
             return kind, node
     return FrameKind.UNKNOWN, None
+
+
+#: the kinds of periodic process data: the PDOs sent on the control tick (GenMsgCycleTime of
+#: the DBC: Reference and State 1 ms, StateAux 10 ms; StateFD in place of both). Heartbeats
+#: have a cycle time too (100 ms), but they are liveness, not process data.
+PERIODIC_KINDS = frozenset(
+    {FrameKind.REFERENCE, FrameKind.STATE, FrameKind.STATE_AUX, FrameKind.STATE_FD}
+)
+
+
+def is_periodic(arbitration_id: int) -> bool:
+    """Whether an 11-bit identifier carries periodic process data (``PERIODIC_KINDS``): the
+    Reference 0x1C0, State 0x280 + n, StateAux 0x380 + n and StateFD 0x480 + n of a motor n
+    1..16. NMT, EMCY, SDO, heartbeats and unknown identifiers are events (a bus log's
+    thinning keeps every one of them)."""
+    return classify(arbitration_id)[0] in PERIODIC_KINDS
 
 
 _PER_MOTOR = {

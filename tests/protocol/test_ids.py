@@ -173,3 +173,25 @@ def test_clamp_flags_name_signals_of_the_flagged_messages() -> None:
     fd = {s.name for s in db.get_message_by_name("StateFD_1").signals}
     assert set(ids.CLAMP_FLAGS) <= aux | fd
     assert ids.CLAMP_FLAGS["control_effort"] == ids.StateFlags.U_CLAMPED
+
+
+def test_the_periodic_process_data_are_the_frames_with_a_cycle_time() -> None:
+    """GenMsgCycleTime of the DBC: Reference and State 1 ms, StateAux 10 ms; StateFD (no
+    cycle time: it is sent in place of both) is periodic too; heartbeats (100 ms) are
+    liveness, not process data; the rest has none."""
+    for msg in database().messages:
+        kind = ids.classify(msg.frame_id)[0]
+        timed = msg.cycle_time is not None and msg.cycle_time > 0
+        expected = (timed and kind is not FrameKind.HEARTBEAT) or kind is FrameKind.STATE_FD
+        assert ids.is_periodic(msg.frame_id) == expected, msg.name
+        assert kind is not FrameKind.HEARTBEAT or msg.cycle_time == 100
+    for n in ids.MOTOR_NODES:
+        assert not ids.is_periodic(ids.sdo_rx_id(n)) and not ids.is_periodic(ids.sdo_tx_id(n))
+    assert [f for f in range(0x800) if ids.is_periodic(f)] == [
+        0x1C0,
+        *range(0x281, 0x291),
+        *range(0x381, 0x391),
+        *range(0x481, 0x491),
+    ]
+    for odd in (0x10000281, -1, True, None):
+        assert not ids.is_periodic(odd)  # type: ignore[arg-type]
