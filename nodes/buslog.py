@@ -58,22 +58,25 @@ and .blf; 1 when there are none).
 from __future__ import annotations
 
 import contextlib
+import gzip
 import importlib.util
 import io
 import math
 import os
 import re
+import stat
 import time
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import IO, Any, Final, cast
 
 import can
 from can.util import channel2int, len2dlc
 
 from canflock.nodes import runfolder
+from canflock.protocol.ids import is_periodic
 
 BUFFER_BYTES = 1 << 20
 GZIP_LEVEL = 6  # as gzip's default: level 9 is 6 % smaller and takes 1.7 times the CPU
@@ -691,3 +694,292 @@ def long_run_rotation(duration_s: float) -> Rotation:
     """The demo's default rotation of its bus log: hourly segments for a run longer than an
     hour (or one until stopped), one file otherwise."""
     return Rotation(every_s=LONG_RUN_S) if duration_s > LONG_RUN_S else NEVER
+
+
+#: the name a segment is thinned to before it replaces the segment (.thin-bus-0003.log.gz):
+#: hidden, and no segment's name, so that ``bus_log_files`` passes by what a kill -9 leaves
+THIN_PREFIX: Final = ".thin-"
+
+
+class ThinError(Exception):
+    """A segment ``thin_segment`` left as it was (``path``), and why (``reason``): it does not
+    read to its end cleanly (cut by a kill -9 in a write, a gzip member without its end, ...),
+    it changed meanwhile, or its thinned copy could not be written."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"bus log segment {path} not thinned, left as it was: {reason}")
+        self.path = path
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ThinResult:
+    """What ``thin_segment`` did: the frames it read and kept, the segment's bytes before and
+    after."""
+
+    frames_in: int
+    frames_kept: int
+    bytes_in: int
+    bytes_out: int
+
+
+def thin_segment(
+    path: Path, stride: int, *, periodic: Callable[[int], bool] = is_periodic
+) -> ThinResult:
+    """Thin the closed bus log segment ``path`` in place (see the module docstring): of the
+    data frames of each periodic identifier (``periodic(arbitration_id)`` of an 11-bit id;
+    counted per channel and id) the first and every ``stride``-th after it, and every other
+    frame. It thins what it is given (twice: twice; the caller records what it thinned).
+    stride 1 keeps everything: the segment is read (and checked) only, as is one that would
+    not shrink. ValueError for a stride < 1, BusLogError for a name python-can cannot read,
+    ThinError for a segment left as it was."""
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"thin_segment: stride must be an integer >= 1 (got {stride!r})")
+    kind = log_format(path)
+    if kind not in READABLE:
+        raise BusLogError(f"python-can cannot read the printout {str(path)!r} back: not thinned")
+    tmp = path.with_name(THIN_PREFIX + path.name)
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()  # what a kill -9 left of an earlier thinning
+    before = path.stat()
+    if before.st_size == 0:  # an .mf4 killed before its end, or nothing logged
+        return ThinResult(0, 0, 0, 0)
+    try:
+        if stride == 1:
+            frames = sum(1 for _ in _strict_frames(path))
+            return ThinResult(frames, frames, before.st_size, before.st_size)
+        frames, kept = _thin_into(path, tmp, stride, periodic)
+        if kept == frames:
+            tmp.unlink()
+            return ThinResult(frames, kept, before.st_size, before.st_size)
+        size = _replace(tmp, path, before)
+    except OSError as exc:
+        raise ThinError(path, f"writing {tmp.name}: {exc.strerror or exc}") from exc
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+    return ThinResult(frames, kept, before.st_size, size)
+
+
+def _thin_into(
+    path: Path, tmp: Path, stride: int, periodic: Callable[[int], bool]
+) -> tuple[int, int]:
+    """Write the thinned frames of ``path`` to ``tmp``: (frames read, frames kept)."""
+    seen: dict[tuple[Any, int], int] = {}
+    frames = kept = 0
+    log = _Rewrite(tmp, path)
+    try:
+        for msg in _strict_frames(path):
+            frames += 1
+            if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id) and (
+                periodic(msg.arbitration_id)
+            ):
+                key = (msg.channel, msg.arbitration_id)
+                n = seen.get(key, 0)
+                seen[key] = n + 1
+                if n % stride:
+                    continue
+            log.on_message_received(msg)
+            kept += 1
+        log.stop()
+    finally:
+        log.abandon()
+    return frames, kept
+
+
+def _replace(tmp: Path, path: Path, before: os.stat_result) -> int:
+    """Put the whole file ``tmp`` (synced: whole after a power cut too) in place of the segment
+    ``path``, with its mode and times, unless the segment changed since ``before``: its size
+    now."""
+    os.chmod(tmp, stat.S_IMODE(before.st_mode))
+    os.utime(tmp, ns=(before.st_atime_ns, before.st_mtime_ns))
+    fd = os.open(tmp, os.O_RDONLY | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)
+        size = os.fstat(fd).st_size
+    finally:
+        os.close(fd)
+    now = path.stat()
+    if (now.st_size, now.st_mtime_ns, now.st_ino) != (
+        before.st_size,
+        before.st_mtime_ns,
+        before.st_ino,
+    ):
+        raise ThinError(path, "it changed while it was thinned (is it still written?)")
+    os.replace(tmp, path)
+    with contextlib.suppress(OSError):  # the rename on the disk too
+        dir_fd = os.open(path.parent, os.O_RDONLY | os.O_CLOEXEC)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    return size
+
+
+class _Rewrite(BusLog):
+    """The thinned copy ``path`` of the segment ``of`` as BusLog writes its format, each frame
+    as the segment's reader gives it (its own channel), a write whenever a megabyte is
+    pending, and a failing write raised (OSError)."""
+
+    def __init__(self, path: Path, of: Path) -> None:
+        self.of = of
+        super().__init__(path, "vcan0", "thin_segment", math.inf, lambda: 0.0)
+
+    def _open(self) -> can.io.generic.MessageWriter:
+        writer = super()._open()
+        if isinstance(writer, can.TRCWriter):  # its header names the file: the segment's
+            writer.filepath = os.path.abspath(self.of)
+        if isinstance(writer, can.ASCWriter) and isinstance(self._pending, _Pending):
+            date = _first_line(self.of)  # when the segment was written, not thinned
+            text = self._pending.getvalue()
+            if date.startswith("date ") and text.startswith("date "):
+                self._pending.seek(0)
+                self._pending.truncate()
+                self._pending.write(date + text[text.index("\n") + 1 :])
+        return writer
+
+    def on_message_received(self, msg: can.Message) -> None:
+        assert self._writer is not None
+        if self.kind.startswith(".log") and isinstance(msg.channel, int):
+            msg.channel = str(msg.channel)  # candump's reader makes a number of a channel "7"
+        self._writer.on_message_received(msg)
+        self.logged += 1
+        if self._pending is not None and self._pending.pending() >= BUFFER_BYTES:
+            self.flush()
+
+    def _fail(self, exc: OSError) -> None:
+        self.abandon()
+        raise exc
+
+    def abandon(self) -> None:
+        """Close the file, finished or not (a file not finished is the caller's to remove)."""
+        writer, self._writer = self._writer, None
+        if self._fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = -1
+        elif writer is not None and self._pending is None:  # .mf4: asammdf's own file
+            with contextlib.suppress(Exception):
+                writer.stop()
+
+
+def _first_line(path: Path) -> str:
+    """The first line of the text file ``path`` (gzip-compressed or not), "" if none."""
+    with contextlib.suppress(OSError, EOFError, ValueError), path.open("rb") as f:
+        head = (gzip.GzipFile(fileobj=f) if path.name.endswith(".gz") else f).readline()
+        return head.decode("utf-8") if head.endswith(b"\n") else ""
+    return ""
+
+
+def _strict_frames(path: Path) -> Iterator[can.Message]:
+    """Every frame of the segment ``path`` as python-can reads it (.asc at its absolute times,
+    .trc with its error frames: ``_TRCReader``), or ThinError once it does not read to its end
+    cleanly: a text format's last line without its end, a gzip member cut or corrupt, a BLF
+    object cut, anything a reader raises."""
+    kind = log_format(path)
+    base = kind.removesuffix(".gz")
+    try:
+        with contextlib.ExitStack() as stack:
+            if base == ".mf4":
+                yield from stack.enter_context(can.LogReader(path))
+                return
+            raw: IO[bytes] = stack.enter_context(path.open("rb"))
+            if kind != base:
+                raw = stack.enter_context(cast(IO[bytes], gzip.GzipFile(fileobj=raw, mode="rb")))
+            if base == ".blf":
+                exact = _Exact(raw)
+                reader = stack.enter_context(can.BLFReader(exact))  # type: ignore[arg-type]
+                yield from reader
+                tail: bytes = getattr(reader, "_tail", b"")  # an object not whole at the end
+                if exact.cut or tail:
+                    raise ThinError(path, "its last object is cut (a kill -9 in a write?)")
+                return
+            text = stack.enter_context(io.TextIOWrapper(raw, encoding="utf-8"))
+            lines = _Lines(text)
+            yield from _text_reader(base, lines)
+            if not lines.whole or text.read():
+                raise ThinError(path, "its last line is cut (a kill -9 in a write?)")
+    except ThinError:
+        raise
+    except Exception as exc:  # a cut gzip member (EOFError), a bad record, ...: not whole
+        raise ThinError(path, f"it does not read to its end: {type(exc).__name__}: {exc}") from exc
+
+
+def _text_reader(base: str, lines: _Lines) -> can.io.generic.MessageReader:
+    if base == ".trc":
+        return _TRCReader(lines)  # type: ignore[arg-type]
+    if base == ".asc":
+        return can.ASCReader(lines, relative_timestamp=False)  # type: ignore[arg-type]
+    return can.io.player.MESSAGE_READERS[base](lines)  # type: ignore[arg-type]
+
+
+class _Lines:
+    """The lines of a text file as a reader iterates them: ``whole`` while the last one read
+    ends with its line end (a file cut in a write does not). A reader's ``close()`` leaves
+    the file open."""
+
+    def __init__(self, f: IO[str]) -> None:
+        self.f = f
+        self.whole = True
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self.f)
+        self.whole = line.endswith("\n")
+        return line
+
+    def readline(self) -> str:
+        line = self.f.readline()
+        self.whole = self.whole if not line else line.endswith("\n")
+        return line
+
+    def close(self) -> None:
+        pass
+
+
+class _Exact:
+    """A binary file whose reads note a cut (``cut``): a read that gives a part of what it
+    asks for, or any read after one that gave nothing; the one read that may give nothing is
+    the last (a BLF reader's next object header at the file's end)."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self.f = f
+        self.cut = False
+        self._end = False
+
+    def read(self, size: int = -1) -> bytes:
+        data = self.f.read(size)
+        if self._end and size != 0:
+            self.cut = True
+        if size > 0 and len(data) < size:
+            self.cut = self.cut or bool(data)
+            self._end = True
+        return data
+
+    def close(self) -> None:
+        pass
+
+
+class _TRCReader(can.TRCReader):
+    """python-can's TRC reader with what our TRCWriter writes and it skips, the ER error
+    frames (their channel, direction and data bytes), and channels counted from 0 as the .asc
+    and .blf readers give them (the writers add 1): a frame read is written back as it was."""
+
+    def _parse_cols_v2_x(self, cols: tuple[str, ...]) -> can.Message | None:
+        if cols[self.columns["T"]] != "ER":
+            msg = super()._parse_cols_v2_x(cols)
+        else:
+            at = self.columns.get("D", len(cols))
+            msg = can.Message(
+                timestamp=float(cols[self.columns["O"]]) / 1000 + self._start_time,
+                is_error_frame=True,
+                channel=int(cols[self.columns["B"]]),
+                dlc=int(cols[self.columns["L"]]),
+                data=bytes.fromhex(cols[at]) if at < len(cols) else b"",
+                is_rx=cols[self.columns["d"]] == "Rx",
+            )
+        if msg is not None and isinstance(msg.channel, int):
+            msg.channel -= 1
+        return msg
