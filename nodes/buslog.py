@@ -48,6 +48,23 @@ removing the segments (and, rotating, the one file) an earlier log of the same n
 ``bus_log_files`` finds a run's segments in order (or its one file), and ``read_frames`` reads
 them as one log.
 
+Thinning (``thin_segment``): a long run's retention keeps its newest segments at full rate
+and thins the older, closed ones in place: of each periodic identifier's data frames (the
+process data at the tick, ``canflock.protocol.ids.is_periodic``: Reference, State, StateAux,
+StateFD; counted per channel and id) the first and every ``stride``-th after it, and every
+other frame (NMT, EMCY, SDO, heartbeats, error and remote frames, extended and unknown ids).
+The segment is read frame by frame as python-can reads it and written in its format as BusLog
+writes it (each frame with its own channel; a write, and a gzip member, per megabyte), to
+``.thin-<name>`` beside it (hidden, no segment's name: ``bus_log_files`` passes it by; the
+next thinning of the segment removes what a kill -9 left of it), synced and renamed over the
+segment (with its mode and times): a kill -9 or a power cut leaves the old segment or the
+thinned one, each whole. A segment that does not read to its end cleanly (a gzip member or
+text line cut, a BLF object cut: the newest segment of a killed run may be one; a killed
+.blf's last container ends inside a frame) or that changes meanwhile is left byte for byte
+(``ThinError``). The demo's 60 s bus log (.log.gz, 255 k frames, 3.37 MB) thins with stride
+10 to 0.39 MB (28.7 k frames) in 2.5 s of CPU, most of it in python-can's candump reader:
+about 2.5 min of CPU per hour of bus.
+
 The channel column is the bus segment's name (``channel``; the CAN segment, not a file of a
 rotated log): every frame is written with it (the frame itself is left as it was). .log and
 .txt keep the name; .csv has no channel column; the formats with a numbered channel (.asc,
@@ -729,10 +746,10 @@ def thin_segment(
     """Thin the closed bus log segment ``path`` in place (see the module docstring): of the
     data frames of each periodic identifier (``periodic(arbitration_id)`` of an 11-bit id;
     counted per channel and id) the first and every ``stride``-th after it, and every other
-    frame. It thins what it is given (twice: twice; the caller records what it thinned).
-    stride 1 keeps everything: the segment is read (and checked) only, as is one that would
-    not shrink. ValueError for a stride < 1, BusLogError for a name python-can cannot read,
-    ThinError for a segment left as it was."""
+    frame; ``periodic`` is asked once an id. It thins what it is given (twice: twice; the
+    caller records what it thinned). stride 1 keeps everything: the segment is read (and
+    checked) only, as is one that would not shrink. ValueError for a stride < 1, BusLogError
+    for a name python-can cannot read, ThinError for a segment left as it was."""
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ValueError(f"thin_segment: stride must be an integer >= 1 (got {stride!r})")
     kind = log_format(path)
@@ -766,15 +783,16 @@ def _thin_into(
 ) -> tuple[int, int]:
     """Write the thinned frames of ``path`` to ``tmp``: (frames read, frames kept)."""
     seen: dict[tuple[Any, int], int] = {}
+    of_id: dict[int, bool] = {}  # periodic(id), asked once an id
     frames = kept = 0
     log = _Rewrite(tmp, path)
     try:
         for msg in _strict_frames(path):
             frames += 1
-            if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id) and (
-                periodic(msg.arbitration_id)
-            ):
-                key = (msg.channel, msg.arbitration_id)
+            i = msg.arbitration_id
+            data = not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id)
+            if data and (of_id[i] if i in of_id else of_id.setdefault(i, bool(periodic(i)))):
+                key = (msg.channel, i)
                 n = seen.get(key, 0)
                 seen[key] = n + 1
                 if n % stride:
