@@ -349,14 +349,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.stride < 1:
         parser.error(f"--stride must be >= 1 (got {args.stride})")
-    from canflock.nodes.buslog import BusLogError, thin_segment
+    from canflock.nodes.buslog import BusLogError, ThinError, thin_segment
 
     failed = 0
     for path in args.segments:
         line: dict[str, Any] = {"path": str(path)}
         try:
             line |= asdict(thin_segment(path, args.stride))
-        except (BusLogError, OSError) as exc:
+        except (BusLogError, ThinError, OSError) as exc:
             line["error"] = str(exc)
             failed += 1
         print(json.dumps(line), flush=True)

@@ -143,3 +143,55 @@ def test_a_run_that_thins_rotates_its_bus_log_and_recording_every_five_minutes(
     keep = Retention.KEEP_ALL
     assert plan(7200.0, keep) == (Rotation(every_s=LONG_RUN_S), LONG_RUN_S, False)
     assert plan(1800.0, keep) == (NEVER, 0.0, False)
+
+
+def _segment(path: Path, t0: float, n: int) -> None:
+    import can
+
+    from canflock.protocol import ids
+
+    with can.Logger(str(path)) as log:  # type: ignore[attr-defined]
+        for k in range(n):
+            t = t0 + k * 1e-3
+            ref = can.Message(
+                timestamp=t, arbitration_id=ids.REFERENCE_ID, data=bytes(8), is_extended_id=False
+            )
+            log(ref)
+            if k % 100 == 0:
+                beat = can.Message(
+                    timestamp=t, arbitration_id=0x701, data=b"\x05", is_extended_id=False
+                )
+                log(beat)
+
+
+def test_the_closed_segments_older_than_the_span_are_thinned_in_a_subprocess(
+    tmp_path: Path,
+) -> None:
+    import os
+
+    from canflock.nodes.buslog import read_frames
+    from canflock.protocol import ids
+
+    _, rig = fake_run(tmp_path / "staging", rows=300)
+    run = tmp_path / "run"
+    run.mkdir()
+    now = 1e9
+    for k in range(4):  # the newest is still being written
+        seg = run / f"bus-{k:04d}.log.gz"
+        _segment(seg, 100.0 * k, 1000)
+        os.utime(seg, (now - 200 + 60 * k, now - 200 + 60 * k))  # 200, 140, 80, 20 s ago
+    cut = run / "bus-0001.log.gz"
+    cut.write_bytes(cut.read_bytes()[:-7])  # a killed writer's, say
+    os.utime(cut, (now - 140, now - 140))
+    keeper = Keeper(run, rig, Retention(full_s=100.0, stride=10), wall=lambda: now)
+    keeper.step()
+    keeper.stop()
+    bus = keeper.kinds["bus_log"]
+    assert (bus.files, bus.failed) == (1, 1), bus  # 0 thinned, 1 cut short, 2 and 3 too new
+    assert "bus-0001.log.gz" in bus.errors[0]
+    frames = list(read_frames(run / "bus-0000.log.gz"))
+    assert sum(f.arbitration_id == ids.REFERENCE_ID for f in frames) == 100
+    assert sum(f.arbitration_id == 0x701 for f in frames) == 10  # the heartbeats all kept
+    assert len(list(read_frames(run / "bus-0002.log.gz"))) == 1010
+    report = json.loads((run / "retention.json").read_text())
+    assert report["bus_log"]["files"] == 1 and report["bus_log"]["failed"] == 1
