@@ -24,6 +24,10 @@ TIMELINE = "bus_time"
 #: the recorder's statistics (markdown), logged static as it closes a file or part: the last
 #: thing in a file it closed, so a file without it was cut short
 CLOSING = "/recorder/stats"
+#: the entity subtrees ``canflock.recording.thin`` keeps whole when it thins an old part: the
+#: recorder's own, whose rows are events, not samples (its running counters, one row per flush:
+#: 2 a second against the rig's 100; thinned, a gap or a drop would show up to a stride late)
+KEPT_WHOLE = ("/recorder",)
 
 PanelKind = Literal["series", "matrix", "text"]
 

@@ -29,7 +29,9 @@ or of a list of parts (``read_parts``) merges every entity's rows across the par
 order; the static data are the newest part's (the recorder's statistics of the last part hold
 the whole run's). Each part also reads alone.
 
-Anything else (no such file, not an .rrd, no recording in it) is a ``RecordingError``.
+Anything else (no such file, not an .rrd, no recording in it) is a ``RecordingError``; a
+recording asked for whole (``read_rrd``, ``canflock.recording.thin``) that was not closed is
+an ``UnfinishedRecording``, one of them.
 ``read_rrd`` is the raw form the tests compare values with: entity -> column -> Python values.
 """
 
@@ -83,6 +85,11 @@ CHANNEL_DTYPES = {
 
 class RecordingError(Exception):
     """A recording that cannot be read (missing, not an .rrd, nothing in it): one sentence."""
+
+
+class UnfinishedRecording(RecordingError):
+    """A recording asked for whole that was not closed: neither rerun's footer nor the
+    recorder's closing document in it (cut short, or still being written)."""
 
 
 @dataclass(frozen=True)
@@ -320,7 +327,7 @@ def _read_raw(path: Path, complete: bool, data: dict[str, dict[str, list[Any]]])
                 values = col.cast(pa.int64()).to_pylist() if name == TIMELINE else col.to_pylist()
                 d.setdefault(f"static:{name}" if is_static else name, []).extend(values)
     if complete and not _complete(has_footer, dropped, statics):
-        raise RecordingError(f"{path}: the recording was not closed (no footer, cut short?)")
+        raise UnfinishedRecording(f"{path}: the recording was not closed (no footer, cut short?)")
 
 
 # -- opening the file ---------------------------------------------------------------------------

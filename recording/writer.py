@@ -87,28 +87,51 @@ def send_blueprint(stream: rr.RecordingStream, blueprint: Any) -> None:
     logs the blueprint into an in-memory blueprint stream of its own on every call and never
     disconnects it (2 threads and about 0.6 MB each, measured; ``release`` does not find it).
     This makes the same stream, sends it the same way, and disconnects it."""
+    if not _staged(stream, lambda staging: blueprint.to_blueprint()._log_to_stream(staging)):
+        stream.send_blueprint(blueprint, make_active=True)  # another rerun: its way, leak or not
+
+
+def send_blueprint_chunks(
+    stream: rr.RecordingStream, chunks: Any, application_id: str = APPLICATION_ID
+) -> None:
+    """A blueprint read back (``rerun.chunk`` chunks of a blueprint store, e.g. a
+    ``LazyChunkStream``) sent on ``stream`` as ``send_blueprint`` sends one: active and the
+    default. RuntimeError if this rerun has no such way."""
+    if not _staged(
+        stream, lambda staging: rr.send_chunks(chunks, recording=staging), application_id
+    ):
+        raise RuntimeError("this rerun cannot send a blueprint read back from a file")
+
+
+def _staged(
+    stream: rr.RecordingStream,
+    fill: Callable[[rr.RecordingStream], None],
+    application_id: str = APPLICATION_ID,
+) -> bool:
+    """A blueprint stream in memory, filled by ``fill``, sent on ``stream`` (active, default)
+    and disconnected; False if this rerun has none of the bindings used."""
     try:
         import rerun_bindings as bindings
         from rerun.recording_stream import RecordingStream
 
         inner = bindings.new_blueprint(
-            application_id=APPLICATION_ID,
+            application_id=application_id,
             make_default=False,
             make_thread_default=False,
             default_enabled=True,
         )
         staging = RecordingStream._from_native(inner)
-    except (ImportError, AttributeError, TypeError):  # another rerun: its own way, leak or not
-        stream.send_blueprint(blueprint, make_active=True)
-        return
+    except (ImportError, AttributeError, TypeError):
+        return False
     try:
         staging.set_time("blueprint", sequence=0)
-        blueprint.to_blueprint()._log_to_stream(staging)
+        fill(staging)
         memory = staging.memory_recording()
         assert memory is not None
         bindings.send_blueprint(memory.storage, True, True, recording=stream.to_native())
     finally:
         staging.disconnect()
+    return True
 
 
 def send(stream: rr.RecordingStream, rows: Rows) -> None:
