@@ -251,7 +251,7 @@ class _Thinner:
 
             self._held.setdefault(entity, []).append(rb.take(pa.array(keep)))
             self._held_rows[entity] = self._held_rows.get(entity, 0) + keep.size
-        if self._held_rows.get(entity, 0) >= self._largest[entity]:
+        if entity in self._held and self._held_rows[entity] >= self._largest[entity]:
             return [self._emit(entity)]
         return []
 

@@ -20,6 +20,7 @@ import pytest
 from canflock.recording import layout, parts, thin
 from canflock.recording.read import (
     ROW_ID,
+    SCALARS,
     Recording,
     RecordingError,
     UnfinishedRecording,
@@ -87,9 +88,11 @@ def test_a_part_keeps_1_row_in_stride_with_its_values_and_static_data(
     split: list[Path], tmp_path: Path, stride: int
 ) -> None:
     (part, _) = copy(split, tmp_path)
-    before, size, static = read(part), part.stat().st_size, statics(part)
+    before, st, static = read(part), part.stat(), statics(part)
+    size = st.st_size
     result = thin_part(part, stride)
     after = read(part)
+    assert part.stat().st_mtime_ns == st.st_mtime_ns  # the part is as old as its data
     assert after.complete and after.dropped_bytes == 0
     assert (after.application_id, after.recording_id, after.name) == (
         before.application_id, before.recording_id, before.name,
@@ -113,6 +116,50 @@ def test_a_part_keeps_1_row_in_stride_with_its_values_and_static_data(
     )
     assert result.bytes_out < result.bytes_in
     assert not temporary(part).exists()
+
+
+def chunk(entity: str, t_s: list[float], timeline: str = layout.TIMELINE) -> Any:
+    import rerun as rr
+    from rerun.chunk import Chunk
+
+    t = np.array([round(x * 1e9) for x in t_s], dtype=np.int64).astype("datetime64[ns]")
+    values = np.array(t_s, dtype=np.float64).reshape(-1, 1)
+    return Chunk.from_columns(
+        entity,
+        indexes=[rr.TimeColumn(timeline, timestamp=t)],
+        columns=rr.Scalars.columns(scalars=values),
+    )
+
+
+def test_rows_are_counted_per_entity_across_chunks_each_chunk_by_bus_time() -> None:
+    import rerun as rr
+    from rerun.chunk import Chunk
+
+    thinner = thin._Thinner(2)
+    fed = [
+        chunk("/a", [5, 3, 4]),  # by bus time 3 4 5: rows 0 1 2 of /a, 3 and 5 kept
+        chunk("/b", [1, 2, 3, 4]),
+        chunk("/a", []),
+        chunk("/recorder/counters", [1, 2, 3]),  # whole
+        chunk("/a", [6, 7, 8, 9]),  # rows 3 4 5 6: 7 and 9 kept
+        chunk("/c", [1, 2, 3], timeline="other"),  # not on bus_time: whole
+        Chunk.from_columns("/a", [], rr.SeriesLines.columns(names=["a"])),  # static: held go first
+        chunk("/b", [5]),
+    ]
+    out = [c for f in fed for c in thinner.feed(f)] + thinner.drain()
+    kept: dict[str, list[float]] = {}
+    for c in out:
+        rb = c.to_record_batch()
+        if not c.is_static:
+            kept.setdefault(c.entity_path, []).extend(x[0] for x in rb.column(SCALARS).to_pylist())
+    assert {e: sorted(v) for e, v in kept.items()} == {
+        "/a": [3, 5, 7, 9],
+        "/b": [1, 3, 5],
+        "/recorder/counters": [1, 2, 3],
+        "/c": [1, 2, 3],
+    }
+    assert out[-2].is_static and out[-2].entity_path == "/a"  # after the rows held before it
+    assert (thinner.rows_in, thinner.rows_kept) == (15, 10)  # "other" rows are not counted
 
 
 def test_kept_rows_keep_their_row_ids_and_the_blueprint_stays(
