@@ -255,7 +255,7 @@ class Keeper:
         for line in out.splitlines():
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 got = json.loads(line)
-                path = Path(got["path"])
+                path = Path(got["path"] if "path" in got else got["part"])
                 seen.add(path)
                 if got.get("error"):
                     kind.fail(f"{path.name}: {got['error']}")
