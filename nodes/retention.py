@@ -44,12 +44,13 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Final
+from typing import IO, TYPE_CHECKING, Any, ClassVar, Final
 
 from canflock.nodes import runfolder
 from canflock.nodes.samples import SamplesError, thin_part
@@ -173,7 +174,7 @@ class Keeper:
         self.thinned_parts: dict[str, int] = {}  # per node: how many of its parts were read
         self.done: set[Path] = set()  # segments and recording parts thinned (or failed)
         self.error: str | None = None  # the pass that failed: no more thinning
-        self._job: tuple[str, subprocess.Popen[str], list[Path]] | None = None
+        self._jobs: dict[str, _Job] = {}  # one a kind at a time
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -218,17 +219,15 @@ class Keeper:
 
     def _files(self) -> None:
         """The closed bus log segments and recording parts older than full_s, in a
-        subprocess, one batch at a time."""
-        if self._job is not None:
-            if self._job[1].poll() is None:
-                return
-            self._collect()
+        subprocess, one batch of each kind at a time."""
+        for kind, job in list(self._jobs.items()):
+            if job.proc.poll() is not None:
+                self._collect(kind)
         old = self.wall() - self.retention.full_s
         for kind, files, argv in self._candidates():
             todo = [p for p in files[:-1] if p not in self.done and _mtime(p) < old]
-            if todo:
-                self._job = (kind, _spawn([*argv, *map(str, todo)]), todo)
-                return
+            if todo and kind not in self._jobs:
+                self._jobs[kind] = _Job(todo, argv)
 
     def _candidates(self) -> list[tuple[str, list[Path], list[str]]]:
         from canflock.nodes.buslog import bus_log_files
@@ -244,13 +243,11 @@ class Keeper:
             out.append(("recording", of_stem(self.recording), ["-m", "canflock.recording.thin"]))
         return [(kind, files, [*argv, *stride]) for kind, files, argv in out]
 
-    def _collect(self) -> None:
-        """What the finished subprocess thinned (one JSON line per file)."""
-        assert self._job is not None
-        kind_name, proc, todo = self._job
-        self._job = None
+    def _collect(self, kind_name: str) -> None:
+        """What the finished subprocess of a kind thinned (one JSON line per file)."""
+        job = self._jobs.pop(kind_name)
         kind = self.kinds[kind_name]
-        out, err = proc.communicate()
+        out, err = job.output()
         seen = set()
         for line in out.splitlines():
             with contextlib.suppress(ValueError, KeyError, TypeError):
@@ -261,9 +258,9 @@ class Keeper:
                     kind.fail(f"{path.name}: {got['error']}")
                 else:
                     kind.add(int(got["bytes_in"]), int(got["bytes_out"]))
-        for path in todo:
+        for path in job.todo:
             if path not in seen:
-                why = _last_line(err) or f"exit {proc.returncode}"
+                why = err or f"exit {job.proc.returncode}"
                 kind.fail(f"{path.name}: not thinned ({why})")
             self.done.add(path)
 
@@ -284,14 +281,14 @@ class Keeper:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        if self._job is not None:
-            proc = self._job[1]
+        deadline = time.monotonic() + STOP_WAIT_S
+        for kind, job in list(self._jobs.items()):
             try:
-                proc.wait(timeout=STOP_WAIT_S)
+                job.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            self._collect()
+                job.proc.kill()
+                job.proc.wait()
+            self._collect(kind)
         self.write_report()
 
     def report(self) -> dict[str, Any]:
@@ -322,15 +319,33 @@ def _last_line(text: str) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def _spawn(argv: list[str]) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, *argv],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: os.nice(19),  # noqa: PLW1509 (no threads touched before exec)
-    )
+@dataclass
+class _Job:
+    """A niced subprocess thinning ``todo``: stdout a pipe (one short line per file), stderr a
+    temporary file (whatever it says cannot fill a pipe and stall it)."""
+
+    todo: list[Path]
+    argv: list[str]
+    err: IO[bytes] = field(default_factory=tempfile.TemporaryFile)
+    proc: subprocess.Popen[str] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, *self.argv, *map(str, self.todo)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=self.err,
+            text=True,
+            preexec_fn=lambda: os.nice(19),  # noqa: PLW1509 (nothing but nice before exec)
+        )
+
+    def output(self) -> tuple[str, str]:
+        """Its stdout and the last line of its stderr, once it ended."""
+        out, _ = self.proc.communicate()
+        with contextlib.suppress(OSError, ValueError), self.err:
+            self.err.seek(0)
+            return out, _last_line(self.err.read().decode(errors="replace"))
+        return out, ""
 
 
 # -- the subprocess entry for bus log segments ----------------------------------------------

@@ -72,7 +72,7 @@ def test_every_thinned_file_reads_and_keeps_every_event(run: Path) -> None:
 
     rec = read(run)
     assert rec.complete and len(rec.parts) >= 10
-    t = rec.entities["angles/theta_1"].bus_time_ns / 1e9
+    t = rec.entities["/angles/theta_1"].bus_time_ns / 1e9
     assert t.size and np.all(np.diff(t) >= 0)
     gaps = np.diff(t)  # 100 Hz in the newest span, 10 Hz in the oldest
     assert np.median(gaps[: gaps.size // 10]) > 5 * np.median(gaps[-gaps.size // 10 :])
