@@ -36,6 +36,7 @@ from canflock.nodes.buslog import (
     read_frames,
     segment_path,
 )
+from canflock.nodes.retention import ROTATE_S, Retention
 
 HAVE_ASAMMDF = importlib.util.find_spec("asammdf") is not None
 KINDS = [k for k in FORMATS if k != ".mf4" or HAVE_ASAMMDF]
@@ -431,7 +432,9 @@ def test_demo_bus_log_rotate_reaches_the_brokers_command_line(tmp_path: Path) ->
     default = plan_demo(rig, tmp_path, None, 1.0, False, None)
     assert default.bus_log == ".log.gz" and not default.bus_log_rotate.on  # 1 s: one file
     forever = plan_demo(rig, tmp_path, None, math.inf, False, None)
-    assert forever.bus_log_rotate == Rotation(every_s=3600.0)  # an endless run: hourly
+    assert forever.bus_log_rotate == Rotation(every_s=ROTATE_S)  # thinned: every 5 min
+    kept = plan_demo(rig, tmp_path, None, math.inf, False, None, retention=Retention.KEEP_ALL)
+    assert kept.bus_log_rotate == Rotation(every_s=3600.0)  # an endless run kept whole: hourly
 
 
 def _text(path: Path) -> str:
