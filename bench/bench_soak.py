@@ -31,6 +31,7 @@ import contextlib
 import json
 import math
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -138,6 +139,15 @@ def main() -> int:
     print(f"soak: {' '.join(cmd[2:])} ({args.minutes:g} min)", flush=True)
     log = (tmp / "demo.log").open("wb")
     demo = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+    def stop_early(signum: int, _frame: object) -> None:  # Ctrl-C, SIGTERM: a shorter soak
+        nonlocal seconds
+        print(f"soak: {signal.Signals(signum).name}: stopping the demo; the report follows")
+        seconds = min(seconds, time.monotonic() - started) if started is not None else 0.0
+        demo.send_signal(signal.SIGINT)
+
+    signal.signal(signal.SIGINT, stop_early)
+    signal.signal(signal.SIGTERM, stop_early)
     samples: dict[str, tuple[list[float], list[float]]] = {}
     disk: list[tuple[float, dict[str, int]]] = []
     started: float | None = None

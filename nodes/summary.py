@@ -7,10 +7,11 @@ latency of every frame (the leader's send time joined with each follower's recei
 sequence number), loop lateness, frames lost and rejected, and the bus's own statistics;
 beside them the lockstep simulator's J for the same scenario and horizon.
 
-A run of up to ``WINDOW_S`` is read whole. A longer one is read window by window, in bounded
-memory whatever its length: the metrics through ``SummaryStream`` (the same figures up to the
-rounding of sums), the latencies into log-spaced histograms (percentiles to 0.1 %, the
-maximum exact). Beside the whole run's metrics the summary gives J per window, the demo's
+A run of up to ``WINDOW_S`` is read whole. A longer one is read window by window, each
+window ``FOLD_ROWS`` grid samples at a time, in bounded memory whatever its length (of each
+node a fold's rows and a part at most): the metrics through ``SummaryStream`` (the same
+figures up to the rounding of sums), the latencies into log-spaced histograms (percentiles
+to 0.1 %, the maximum exact). Beside the whole run's metrics the summary gives J per window, the demo's
 and the lockstep simulator's; the lockstep run covers at most ``LOCKSTEP_MAX_S`` (its
 memory grows with its length), and the J ratio compares the demo over the same span.
 """
@@ -42,6 +43,9 @@ if TYPE_CHECKING:
 
 #: the summary reads a run in windows of this many seconds (and gives J per window)
 WINDOW_S = 300.0
+#: a window is folded this many grid samples at a time (16 s at 1 kHz): what the summary
+#: holds of each node, whatever the window
+FOLD_ROWS = 16384
 #: the longest lockstep run the summary compares with
 LOCKSTEP_MAX_S = 1800.0
 
@@ -271,9 +275,12 @@ class LiveSummary:
     the one of reading the finished run window by window (``summarize_run``). ``consumed``
     says which parts every reader has read."""
 
-    def __init__(self, nodes: Path, rig: Rig, window_s: float = WINDOW_S) -> None:
+    def __init__(
+        self, nodes: Path, rig: Rig, window_s: float = WINDOW_S, fold_rows: int = FOLD_ROWS
+    ) -> None:
         s = rig.scenario
         self.nodes, self.rig = nodes, rig
+        self.fold_rows = max(1, fold_rows)
         self.names = [f"motor-{i}" for i in range(1, s.n + 1)]
         self.per_window = max(1, round(window_s / s.dt))
         self.readers: dict[str, list[PartReader]] = {}
@@ -291,7 +298,8 @@ class LiveSummary:
             replace(s.metrics, horizon_s=min(cap or math.inf, LOCKSTEP_MAX_S))
         )
         self.windows: list[tuple[int, int, float]] = []  # grid k0, k1 and the demo's J
-        self.k0 = 0
+        self.k0 = 0  # the next grid sample to fold
+        self.w0, self._window_J = 0, 0.0  # the window it is in: its first sample, J so far
         self.folded_s = -math.inf  # the time of the last grid sample folded
         self._ended: dict[str, float] = {}  # nodes that stopped: the time of their last row
 
@@ -330,21 +338,30 @@ class LiveSummary:
             for name, end in self._ended.items():  # the run's common end is before
                 if name != "leader":
                     limit = min(limit, round(end / s.dt) if math.isfinite(end) else -1)
+        series = (self.leader, *self.motors)
         while self.k0 <= limit:
-            k1 = int(min(limit, self.k0 + self.per_window - 1))
-            if not final and k1 < self.k0 + self.per_window - 1:
+            w1 = self.w0 + self.per_window - 1  # the window's last grid sample
+            k1 = int(min(limit, w1, self.k0 + self.fold_rows - 1))
+            if not final and k1 < min(w1, self.k0 + self.fold_rows - 1):
                 break  # cut by the horizon: the end of the run folds it
             t = np.arange(self.k0, k1 + 1) * s.dt
-            series = (self.leader, *self.motors)
             ends = self._ended
             if not all([x.covering(t[-1], final or x.reader.name in ends) for x in series]):
                 break
-            self.windows.append((self.k0, k1, self._fold(t)))
+            self._window_J += self._fold(t)
             self.k0, self.folded_s = k1 + 1, float(t[-1])
-            if progress is not None:
-                progress()
+            if k1 == w1:
+                self._close_window(progress)
+        if final and self.k0 > self.w0:  # the last window, cut by the end of the run
+            self._close_window(progress)
         for name, stream in self.latency.items():
             stream.advance(final or name in self._ended or "leader" in self._ended)
+
+    def _close_window(self, progress: Callable[[], object] | None) -> None:
+        self.windows.append((self.w0, self.k0 - 1, self._window_J))
+        self.w0, self._window_J = self.k0, 0.0
+        if progress is not None:
+            progress()
 
     def _fold(self, t: np.ndarray) -> float:
         """Fold the grid samples at ``t``; the demo's J over them."""

@@ -22,7 +22,7 @@ from canflock.control.simulate import simulate
 from canflock.nodes import runfolder, samples
 from canflock.nodes.node import NodeBase, SampleLog
 from canflock.nodes.samples import SampleSink, iter_parts, part_files, read_samples
-from canflock.nodes.summary import summarize_run
+from canflock.nodes.summary import LiveSummary, summarize_run
 from canflock.rig import scenario_file as sf
 
 
@@ -262,6 +262,35 @@ def test_the_summary_of_a_run_read_in_windows_is_the_summary_of_it_read_whole(
             assert a["n"] == b["n"] > 0 and a["max"] == b["max"]
             for q in ("p50", "p99"):
                 assert b[q] == pytest.approx(a[q], rel=5e-3), (name, kind, q)
+
+
+def test_a_window_folded_in_pieces_is_the_window_folded_at_once(tmp_path: Path) -> None:
+    """The summary holds at most fold_rows grid samples of each node, whatever the window:
+    the windows and the metrics are the same (up to the rounding of sums), the last window
+    cut by the end of the run included."""
+    run, rig = fake_run(tmp_path, rows=700)
+    n = rig.scenario
+    got = {}
+    for fold in (10**6, 37):  # the window of 0.4 s at once; 37 rows at a time
+        live = LiveSummary(run / "nodes", rig, 0.4, fold_rows=fold)
+        for _ in range(3):  # while the run goes on: the parts have landed, the end is open
+            live.advance()
+        got[fold] = summarize_run(run, rig, {}, n.duration_s, live=live)["metrics"]
+    once, pieces = got[10**6], got[37]
+    assert [(w["t0_s"], w["t1_s"]) for w in pieces["windows"]] == [
+        (w["t0_s"], w["t1_s"]) for w in once["windows"]
+    ]
+    assert len(once["windows"]) == 8
+    for a, b in zip(once["windows"], pieces["windows"], strict=True):
+        assert b["J"] == pytest.approx(a["J"], rel=1e-9)
+        assert b["J_lockstep"] == pytest.approx(a["J_lockstep"], rel=1e-9)
+    for key in ("J", "horizon_s"):
+        assert pieces["demo"][key] == pytest.approx(once["demo"][key], rel=1e-10)
+    assert pieces["demo"]["t_track_s"] == once["demo"]["t_track_s"]
+    assert pieces["demo"]["max_error_rad"] == once["demo"]["max_error_rad"]
+    assert pieces["demo"]["steady_state_error_rad"] == pytest.approx(
+        once["demo"]["steady_state_error_rad"], rel=1e-12
+    )
 
 
 def test_the_windowed_summary_says_when_a_node_left_no_samples(tmp_path: Path) -> None:
