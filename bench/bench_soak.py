@@ -87,9 +87,9 @@ def slope_mb_per_h(t_s: list[float], mb: list[float]) -> float:
 
 def windows_j(
     run: Path, window_s: float
-) -> tuple[float, list[tuple[float, float | None, float | None]]]:
-    """The window (s) and (start s, J of the run's window, J of the lockstep run's window)
-    per window. A run the retention thinned: the demo's own summary, read as it ran
+) -> tuple[float, list[tuple[float, float, float | None, float | None]]]:
+    """The window (s) and (start s, end s, J of the run's window, J of the lockstep run's
+    window) per window. A run the retention thinned: the demo's own summary, read as it ran
     (windows of ``summary.WINDOW_S``); else the run folder read again in windows of
     window_s (``canflock.nodes.summary``, bounded memory)."""
     from canflock.nodes.summary import WINDOW_S, summarize_run
@@ -103,7 +103,39 @@ def windows_j(
         rig = load_rig(str(run / "scenario.toml"))
         summary = summarize_run(run, rig, {}, math.nan, window_s=window_s)
     windows = (summary["metrics"] or {}).get("windows", [])
-    return window_s, [(w["t0_s"], w["J"], w["J_lockstep"]) for w in windows]
+    return window_s, [(w["t0_s"], w["t1_s"], w["J"], w["J_lockstep"]) for w in windows]
+
+
+def _g(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3e}"
+
+
+def print_windows(
+    window: float, rows: list[tuple[float, float, float | None, float | None]]
+) -> None:
+    """J per window against lockstep, and the spread of the ratios after the first window."""
+    print(f"\nJ per {window:g} s window against the lockstep run:")
+    ratios, starts = [], []
+    for a, b, j_run, j_lock in rows:
+        span = f"  {f'{a:.0f}-{b:.0f} s':>13}  J {_g(j_run)}  lockstep {_g(j_lock)}"
+        if b - a < window / 2:  # the run's last sliver: no figure of the window's
+            print(f"{span}  (the run's last {b - a:g} s)")
+            continue
+        if j_run is None or not j_lock:
+            why = "beyond the lockstep run's span" if j_lock is None else "no lockstep J"
+            print(f"{span}  ({why})")
+            continue
+        ratios.append(j_run / j_lock)
+        starts.append(a)
+        print(f"{span}  ratio {ratios[-1]:.3f}")
+    later = ratios[1:]  # the first window holds the transient
+    if later:
+        mean = float(np.mean(later))
+        spread = np.std(later) / mean if len(later) > 1 else math.nan
+        drift = slope_mb_per_h(starts[1:], [r / mean for r in later])  # per hour, of the mean
+        print(f"  after the first window: ratio median {np.median(later):.3f}, "
+              f"min {min(later):.3f}, max {max(later):.3f}, spread {spread:.1%} (std/mean), "
+              f"drift {drift:+.1%} per hour")  # fmt: skip
 
 
 def growth(disk: list[tuple[float, dict[str, int]]], after_s: float) -> dict[str, float]:
@@ -236,21 +268,7 @@ def main() -> int:
             base = sum(at[0].values()) / 1e6 if at else math.nan
             day = base + late["all"] * (24.0 - after / 3600.0)
             print(f"  a day at this growth: {day / 1e3:.1f} GB ({day / 24:.0f} MB/h on average)")
-    window, rows = windows_j(run, args.window)
-    print(f"\nJ per {window:g} s window against the lockstep run:")
-    ratios = []
-    for a, j_run, j_lock in rows:
-        if j_run is None or not j_lock:
-            print(f"  {a:7.0f} s  J {j_run}  lockstep {j_lock}")
-            ratios.append(math.nan)
-            continue
-        ratio = j_run / j_lock
-        ratios.append(ratio)
-        print(f"  {a:7.0f} s  J {j_run:.3e}  lockstep {j_lock:.3e}  ratio {ratio:.3f}")
-    finite = [r for r in ratios[1:] if math.isfinite(r)]  # the first window holds the transient
-    if finite:
-        print(f"  after the first window: ratio median {np.median(finite):.3f}, "
-              f"min {min(finite):.3f}, max {max(finite):.3f}")  # fmt: skip
+    print_windows(*windows_j(run, args.window))
     over: dict[str, Any] = {}
     for st in sorted((run / "nodes").glob("*.json")):
         loop = json.loads(st.read_text()).get("loop") or {}
