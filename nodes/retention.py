@@ -1,9 +1,10 @@
 """What a long run keeps: its newest span whole, one sample in ``stride`` before it.
 
 A day of the default rig (1 kHz, four followers, every service) written losslessly is about
-19 GB: per hour some 450 MB of node samples (float64 states of a simulated plant, close to
-incompressible), 140-260 MB of gzipped bus log and 140 MB of recording. So a run keeps
-(``Retention``, ``canflock demo --keep-full`` and ``--thin``):
+26 GB: per hour some 660 MB of node samples (float64 states of a simulated plant, close to
+incompressible), 240 MB of gzipped bus log and 190 MB of recording (bench_soak, 40 min). So
+a run keeps (``Retention``, ``canflock demo --keep-full`` and ``--thin``), and grows by about
+150 MB an hour, under 4 GB a day:
 
 - the newest ``full_s`` of the run (15 minutes by default) whole: every tick, frame and
   recorded sample;
