@@ -11,9 +11,10 @@ A run of up to ``WINDOW_S`` is read whole. A longer one is read window by window
 window ``FOLD_ROWS`` grid samples at a time, in bounded memory whatever its length (of each
 node a fold's rows and a part at most): the metrics through ``SummaryStream`` (the same
 figures up to the rounding of sums), the latencies into log-spaced histograms (percentiles
-to 0.1 %, the maximum exact). Beside the whole run's metrics the summary gives J per window, the demo's
-and the lockstep simulator's; the lockstep run covers at most ``LOCKSTEP_MAX_S`` (its
-memory grows with its length), and the J ratio compares the demo over the same span.
+to 0.1 %, the maximum exact). Beside the whole run's metrics the summary gives J per
+window, the demo's and the lockstep simulator's; the lockstep run covers at most
+``LOCKSTEP_MAX_S`` (its memory grows with its length), and the J ratio compares the demo
+over the same span.
 """
 
 from __future__ import annotations
