@@ -114,7 +114,7 @@ def _add_run_folder_args(p: argparse.ArgumentParser) -> None:
         help="keep the newest SPAN of the run whole (every tick, frame and recorded sample) "
         "and thin what is older to one in --thin: the nodes' sample parts, the bus log's "
         "closed segments (periodic frames only; NMT, EMCY, SDO and heartbeats stay whole) "
-        "and the recording's finished parts, so that a day fills about 2 GB, not 19; the "
+        "and the recording's finished parts, so that a day fills under 4 GB, not 26; the "
         "summary still reads every tick as the run goes on. A run no longer than SPAN is "
         "never thinned. SPAN: 15min (default), 1h, 900s; 'all': keep everything whole. A "
         "thinned run rotates its bus log and recording every 5 min; retention.json says "

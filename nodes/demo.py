@@ -266,8 +266,12 @@ def plan_demo(
     url = bus_url or f"simbus:{tag}"
     duration = duration_s if duration_s is not None else rig.scenario.duration_s
     retention = DEFAULT_RETENTION if retention is None else retention
-    rotate = Rotation(every_s=ROTATE_S) if retention.thins_run(duration) else None
-    rotate = bus_log_rotate or rotate or long_run_rotation(duration)
+    if bus_log_rotate is not None:
+        rotate = bus_log_rotate
+    elif retention.thins_run(duration):
+        rotate = Rotation(every_s=ROTATE_S)
+    else:
+        rotate = long_run_rotation(duration)
     return DemoPlan(
         rig, run, url, f"simbus:{tag}-b" if hop else url, bus_url is None, zenoh, view, tag,
         duration, bus_log, part_rows, rotate,

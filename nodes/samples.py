@@ -181,13 +181,8 @@ def thin_part(path: Path, stride: int) -> tuple[int, int]:
     before = sum(part[k].size for k in rows)
     if step == 1:
         return before, before
-    tables: dict[str, list[str]] = {}
-    for k in rows:  # sample_t, sample_u, ... and rx_counter, ...: each table on its own
-        tables.setdefault(k.split("_", 1)[0], []).append(k)
-    out = dict(part)
-    for keys in tables.values():
-        for k in keys:
-            out[k] = part[k][::step]
+    out = dict(part)  # every column of every table (sample_*, rx_*, ...) on its own rows
+    out |= {k: part[k][::step] for k in rows}
     out["stride"] = np.array(done * step)
     runfolder.save_npz(path, out, sync=False)
     return before, sum(out[k].size for k in rows)
